@@ -1,0 +1,1 @@
+"""hfojax: Half Field Offense in pure JAX."""
