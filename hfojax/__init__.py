@@ -1,1 +1,9 @@
-"""hfojax: Half Field Offense in pure JAX."""
+"""hfojax: Half Field Offense in pure JAX, with the paper's learning system."""
+
+from hfojax.actions import Action
+from hfojax.env import EnvState, HFOEnv
+from hfojax.params import EnvParams, from_server_param, make_params
+from hfojax.referee import GOAL, IN_GAME, OUT_OF_BOUNDS, OUT_OF_TIME, OUTCOME_NAMES
+
+__all__ = ["Action", "EnvParams", "EnvState", "HFOEnv", "from_server_param", "make_params",
+           "GOAL", "IN_GAME", "OUT_OF_BOUNDS", "OUT_OF_TIME", "OUTCOME_NAMES"]

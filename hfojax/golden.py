@@ -107,7 +107,8 @@ def _rollout(world: physics.World, commands: physics.Command, draws, params: Env
     def body(carry, xs):
         world, prev_ball = carry
         command, draw = xs
-        world, events = physics.cycle(jax.random.PRNGKey(0), world, command, params, draw)
+        u = jnp.zeros(physics.N_DRAWS).at[physics.U_TACKLE].set(draw)
+        world, events = physics.cycle(u, world, command, params)
         goal = referee.goal_side(prev_ball, world.ball_pos, params)
         out = referee.ball_out_of_pitch(world.ball_pos, params)
         return (world, world.ball_pos), (world, goal, out)

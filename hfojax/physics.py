@@ -103,11 +103,20 @@ def norm(v):
     return jnp.where(sq > 0.0, jnp.sqrt(safe), 0.0)
 
 
-def _random_polar(key, max_r):
-    """polar(U(0, max_r), U(-180, 180)): the server's noise vectors."""
-    k_r, k_a = jax.random.split(key)
-    r = jax.random.uniform(k_r, (), minval=0.0, maxval=1.0) * max_r
-    return polar(r, jax.random.uniform(k_a, (), minval=-180.0, maxval=180.0))
+# Uniform draws of one cycle, drawn at once (one RNG call per cycle is far
+# cheaper than one per use): index -> use.
+U_TURN, U_KICK_R, U_KICK_A, U_TACKLE, U_PLAYER_R, U_PLAYER_A, U_BALL_R, U_BALL_A = range(8)
+N_DRAWS = 8
+
+
+def draws(key) -> jax.Array:
+    """The U(0, 1) draws of one cycle."""
+    return jax.random.uniform(key, (N_DRAWS,))
+
+
+def _random_polar(u_r, u_a, max_r):
+    """polar(U(0, max_r), U(-180, 180)) from two U(0, 1) draws: the server's noise vectors."""
+    return polar(u_r * max_r, 360.0 * u_a - 180.0)
 
 
 def dash(world: World, power, direction, params: EnvParams):
@@ -145,7 +154,7 @@ def ball_relative(world: World):
     return norm(rel), normalize_angle(angle_of(rel) - world.body)
 
 
-def kick(key, world: World, power, direction, params: EnvParams):
+def kick(u, world: World, power, direction, params: EnvParams):
     """Player::kick: returns (ball acceleration, whether the ball was in reach)."""
     power = jnp.clip(power, params.min_kick_power, params.max_kick_power)
     direction = jnp.clip(direction, params.min_moment, params.max_moment)
@@ -160,7 +169,7 @@ def kick(key, world: World, power, direction, params: EnvParams):
     speed_rate = 0.5 + 0.5 * norm(world.ball_vel) / (params.ball_speed_max * params.ball_decay)
     max_rnd = params.kick_rand * params.noise * jnp.abs(power) / params.max_kick_power * (
         pos_rate + speed_rate)
-    accel = accel + _random_polar(key, max_rnd)
+    accel = accel + _random_polar(u[U_KICK_R], u[U_KICK_A], max_rnd)
     return jnp.where(in_reach, accel, 0.0), in_reach
 
 
@@ -223,7 +232,7 @@ def _collide_posts(pos, vel, radius, params: EnvParams):
     return new_pos, vel, hit_any
 
 
-def move(key, pos, vel, accel, *, accel_max, speed_max, rand, decay, radius, params: EnvParams):
+def move(u_r, u_a, pos, vel, accel, *, accel_max, speed_max, rand, decay, radius, params: EnvParams):
     """MPObject::_inc: returns (position, decayed velocity, hit a post)."""
     a_len = norm(accel)
     accel = accel * jnp.where(a_len > accel_max, accel_max / jnp.where(a_len > 0, a_len, 1.0), 1.0)
@@ -232,7 +241,7 @@ def move(key, pos, vel, accel, *, accel_max, speed_max, rand, decay, radius, par
     v_len = norm(vel)
     over = pushed & (v_len > speed_max)
     vel = vel * jnp.where(over, speed_max / jnp.where(v_len > 0, v_len, 1.0), 1.0)
-    vel = vel + _random_polar(key, rand * params.noise * norm(vel))
+    vel = vel + _random_polar(u_r, u_a, rand * params.noise * norm(vel))
     pos, vel, hit = _collide_posts(pos, vel, radius, params)
     return pos, vel * decay, hit
 
@@ -273,21 +282,20 @@ def update_stamina(world: World, params: EnvParams) -> World:
                          capacity=capacity)
 
 
-def cycle(key, world: World, command: Command, params: EnvParams, tackle_draw=None):
-    """One server cycle (no referee). `tackle_draw` overrides the success draw.
+def cycle(u, world: World, command: Command, params: EnvParams):
+    """One server cycle (no referee) with the cycle's U(0, 1) draws `u` ([N_DRAWS],
+    see `draws`; the golden replay sets `u[U_TACKLE]` to the recorded outcome).
 
     Returns (world, Events).
     """
-    k_turn, k_kick, k_tackle, k_player, k_ball = jax.random.split(key, 5)
     free = world.frozen <= 0
     kind = jnp.where(free, command.kind, NOOP)
 
     dash_accel, dash_stamina = dash(world, command.power, command.direction, params)
-    turn_noise = jax.random.uniform(k_turn, (), minval=-1.0, maxval=1.0) * params.player_rand * params.noise
+    turn_noise = (2.0 * u[U_TURN] - 1.0) * params.player_rand * params.noise
     turned = turn(world, command.direction, params, turn_noise)
-    kick_accel, in_reach = kick(k_kick, world, command.power, command.direction, params)
-    draw = jax.random.uniform(k_tackle, ()) if tackle_draw is None else tackle_draw
-    tackle_accel, tackled = tackle(world, command.direction, params, draw)
+    kick_accel, in_reach = kick(u, world, command.power, command.direction, params)
+    tackle_accel, tackled = tackle(world, command.direction, params, u[U_TACKLE])
 
     is_dash, is_turn = kind == DASH, kind == TURN
     is_kick, is_tackle = kind == KICK, kind == TACKLE
@@ -300,7 +308,7 @@ def cycle(key, world: World, command: Command, params: EnvParams, tackle_draw=No
     )
 
     p_pos, p_vel, p_post = move(
-        k_player, world.player_pos, world.player_vel, player_accel,
+        u[U_PLAYER_R], u[U_PLAYER_A], world.player_pos, world.player_vel, player_accel,
         accel_max=params.player_accel_max, speed_max=params.player_speed_max,
         rand=params.player_rand, decay=params.player_decay, radius=params.player_size,
         params=params)
@@ -308,7 +316,7 @@ def cycle(key, world: World, command: Command, params: EnvParams, tackle_draw=No
                        params.pitch_width / 2.0 + params.pitch_margin])
     p_pos = jnp.clip(p_pos, -limit, limit)
     b_pos, b_vel, b_post = move(
-        k_ball, world.ball_pos, world.ball_vel, ball_accel,
+        u[U_BALL_R], u[U_BALL_A], world.ball_pos, world.ball_vel, ball_accel,
         accel_max=params.ball_accel_max, speed_max=params.ball_speed_max,
         rand=params.ball_rand, decay=params.ball_decay, radius=params.ball_size, params=params)
     world = world.replace(player_pos=p_pos, player_vel=p_vel, ball_pos=b_pos, ball_vel=b_vel)

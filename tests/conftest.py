@@ -1,0 +1,5 @@
+import os
+
+# Tests run on CPU JAX; several fake devices let the sharding tests run anywhere.
+os.environ.setdefault("JAX_PLATFORMS", "cpu")
+os.environ.setdefault("XLA_FLAGS", "--xla_force_host_platform_device_count=4")
