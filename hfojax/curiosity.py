@@ -1,0 +1,155 @@
+"""Curious Exploration's forward-model predictor (the paper, section "Curious
+Exploration"): P(s, a) -> (s', r), trained on ||P(s, a) - (s', r)||^2, its
+prediction error being the explorer's intrinsic reward.
+
+Pure functions of a ``PredictorState`` pytree; the predictor module
+(``hfojax.networks.Predictor``, which already returns its prediction in the
+space of concat(s', r) even with ``predict_delta``) and ``PredictorHyper``
+are static arguments.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any
+
+import chex
+import flax.linen as nn
+import flax.struct
+import jax
+import jax.numpy as jnp
+import optax
+
+
+@dataclasses.dataclass(frozen=True)
+class PredictorHyper:
+    """Static optimiser settings of the predictor.
+
+    Defaults are the authors' code: torch Adam defaults (lr 1e-3, betas
+    0.9 / 0.999) after clipping the gradient's global norm at 10.
+    """
+
+    lr: float = 1e-3
+    adam_b1: float = 0.9
+    adam_b2: float = 0.999
+    clip_norm: float = 10.0
+
+
+@flax.struct.dataclass
+class PredictorState:
+    """Predictor parameters, Adam state and update count."""
+
+    params: Any
+    opt_state: Any
+    step: jax.Array  # int32 scalar: number of completed updates
+
+
+def make_predictor_optimizer(hyper: PredictorHyper) -> optax.GradientTransformation:
+    """Global-norm clipping, then Adam, with the static settings of ``hyper``."""
+    return optax.chain(
+        optax.clip_by_global_norm(hyper.clip_norm),
+        optax.adam(hyper.lr, b1=hyper.adam_b1, b2=hyper.adam_b2),
+    )
+
+
+def init_predictor(
+    key: chex.PRNGKey,
+    *,
+    predictor: nn.Module,
+    hyper: PredictorHyper,
+    state_dim: int,
+    action_dim: int,
+) -> PredictorState:
+    """Fresh predictor state."""
+    params = predictor.init(
+        key,
+        jnp.zeros((1, state_dim), jnp.float32),
+        jnp.zeros((1, action_dim), jnp.float32),
+    )
+    return PredictorState(
+        params=params,
+        opt_state=make_predictor_optimizer(hyper).init(params),
+        step=jnp.zeros((), jnp.int32),
+    )
+
+
+def prediction_error(
+    params: Any,
+    obs: chex.Array,
+    action: chex.Array,
+    next_obs: chex.Array,
+    reward: chex.Array,
+    *,
+    predictor: nn.Module,
+) -> chex.Array:
+    """P(s, a) - concat(s', r): [B, state_dim + 1]."""
+    chex.assert_rank([obs, action, next_obs, reward], [2, 2, 2, 1])
+    chex.assert_equal_shape([obs, next_obs])
+    chex.assert_equal_shape_prefix([obs, action, reward], 1)
+    target = jnp.concatenate([next_obs, reward[:, None]], axis=-1)
+    return predictor.apply(params, obs, action) - target
+
+
+def predictor_loss(
+    params: Any,
+    obs: chex.Array,
+    action: chex.Array,
+    next_obs: chex.Array,
+    reward: chex.Array,
+    *,
+    predictor: nn.Module,
+) -> chex.Array:
+    """L_P = mean over the batch of ||P(s, a) - (s', r)||^2 (the paper).
+
+    The squared error is summed over the state_dim + 1 outputs; the authors'
+    code (torch ``mse_loss``) averages over them instead, a constant factor
+    state_dim + 1 smaller.
+    """
+    err = prediction_error(params, obs, action, next_obs, reward, predictor=predictor)
+    return jnp.mean(jnp.sum(jnp.square(err), axis=-1))
+
+
+def intrinsic_reward(
+    params: Any,
+    obs: chex.Array,
+    action: chex.Array,
+    next_obs: chex.Array,
+    reward: chex.Array,
+    *,
+    predictor: nn.Module,
+) -> chex.Array:
+    """Intrinsic reward [B]: ||P(s, a) - (s', r)||_2, the un-squared L2 norm
+    over the state_dim + 1 outputs, unnormalised (the authors' code; they
+    compute it once, when the transition is collected)."""
+    err = prediction_error(params, obs, action, next_obs, reward, predictor=predictor)
+    return jnp.linalg.norm(err, axis=-1)
+
+
+def predictor_update(
+    state: PredictorState,
+    batch: dict[str, chex.Array],
+    reward: chex.Array,
+    *,
+    predictor: nn.Module,
+    hyper: PredictorHyper,
+) -> tuple[PredictorState, chex.Array]:
+    """One Adam step on ``predictor_loss``; returns the loss before the step.
+
+    ``batch`` has ``obs``, ``action``, ``next_obs`` (the DDPG batch layout);
+    ``reward`` [B] is the extrinsic reward the predictor must forecast.
+    """
+    loss, grads = jax.value_and_grad(predictor_loss)(
+        state.params, batch["obs"], batch["action"], batch["next_obs"], reward,
+        predictor=predictor,
+    )
+    updates, opt_state = make_predictor_optimizer(hyper).update(
+        grads, state.opt_state, state.params
+    )
+    return (
+        PredictorState(
+            params=optax.apply_updates(state.params, updates),
+            opt_state=opt_state,
+            step=state.step + 1,
+        ),
+        loss,
+    )

@@ -1,0 +1,161 @@
+"""Fully connected networks for the actor, the critic and the CE predictor.
+
+The paper (following Hausknecht & Stone 2016, "Deep reinforcement learning in
+parameterized action space") uses 1024-512-256-128 hidden layers, leaky ReLU
+(slope 0.01), weights drawn from N(0, 0.01) and zero biases, and linear
+outputs (no squashing: bounds are enforced by inverting gradients, see
+``hfojax.ddpg.invert_gradients``).
+
+All modules take batched inputs of rank 2, ``[B, features]``.
+"""
+
+from __future__ import annotations
+
+import functools
+
+import chex
+import flax.linen as nn
+import jax.numpy as jnp
+
+PAPER_HIDDEN: tuple[int, ...] = (1024, 512, 256, 128)
+PAPER_ACTIVATION = "leaky_relu"
+PAPER_INIT_STD = 0.01
+
+ACTIVATIONS = {
+    "leaky_relu": functools.partial(nn.leaky_relu, negative_slope=0.01),
+    "relu": nn.relu,
+    "tanh": nn.tanh,
+}
+
+
+class MLP(nn.Module):
+    """Dense layers with a hidden activation and a linear output layer.
+
+    Attributes:
+      hidden: widths of the hidden layers.
+      out_dim: width of the linear output layer.
+      activation: one of ``ACTIVATIONS`` ("leaky_relu" has slope 0.01).
+      init_std: if > 0, every kernel (output layer included) is drawn from
+        N(0, init_std) (the paper: 0.01); if <= 0, flax's default
+        LeCun-normal kernel init. Biases are always 0.
+    """
+
+    hidden: tuple[int, ...]
+    out_dim: int
+    activation: str = PAPER_ACTIVATION
+    init_std: float = PAPER_INIT_STD
+
+    @nn.compact
+    def __call__(self, x: chex.Array) -> chex.Array:
+        if self.activation not in ACTIVATIONS:
+            raise ValueError(
+                f"activation {self.activation!r} not in {sorted(ACTIVATIONS)}"
+            )
+        act = ACTIVATIONS[self.activation]
+        kernel_init = (
+            nn.initializers.normal(self.init_std)
+            if self.init_std > 0
+            else nn.initializers.lecun_normal()
+        )
+        dense = functools.partial(
+            nn.Dense, kernel_init=kernel_init, bias_init=nn.initializers.zeros
+        )
+        for width in self.hidden:
+            x = act(dense(width)(x))
+        return dense(self.out_dim)(x)
+
+
+class Actor(nn.Module):
+    """mu(s): [B, state_dim] -> [B, action_dim] flat outputs.
+
+    The flat output is ``n_kinds`` discrete-action scores followed by all the
+    continuous parameters (Hausknecht & Stone 2016), unbounded.
+    """
+
+    action_dim: int
+    hidden: tuple[int, ...] = PAPER_HIDDEN
+    activation: str = PAPER_ACTIVATION
+    init_std: float = PAPER_INIT_STD
+
+    @nn.compact
+    def __call__(self, obs: chex.Array) -> chex.Array:
+        chex.assert_rank(obs, 2)
+        out = MLP(self.hidden, self.action_dim, self.activation, self.init_std)(obs)
+        chex.assert_shape(out, (obs.shape[0], self.action_dim))
+        return out
+
+
+class Critic(nn.Module):
+    """Q(s, a): ([B, state_dim], [B, action_dim]) -> [B]."""
+
+    hidden: tuple[int, ...] = PAPER_HIDDEN
+    activation: str = PAPER_ACTIVATION
+    init_std: float = PAPER_INIT_STD
+
+    @nn.compact
+    def __call__(self, obs: chex.Array, action: chex.Array) -> chex.Array:
+        chex.assert_rank([obs, action], 2)
+        chex.assert_equal_shape_prefix([obs, action], 1)
+        x = jnp.concatenate([obs, action], axis=-1)
+        q = MLP(self.hidden, 1, self.activation, self.init_std)(x)[:, 0]
+        chex.assert_shape(q, (obs.shape[0],))
+        return q
+
+
+class Predictor(nn.Module):
+    """CE forward model P(s, a) -> (s', r) (the paper, Curious Exploration).
+
+    Returns ``[B, state_dim + 1]``: the predicted next state, then the
+    predicted reward, always in the space of the target ``concat(s', r)``.
+    With ``predict_delta`` the network's first ``state_dim`` outputs are
+    s' - s and ``s`` is added back before returning (FINDINGS.md: predicting
+    the difference mattered).
+    """
+
+    state_dim: int
+    predict_delta: bool = True
+    hidden: tuple[int, ...] = PAPER_HIDDEN
+    activation: str = PAPER_ACTIVATION
+    init_std: float = PAPER_INIT_STD
+
+    @nn.compact
+    def __call__(self, obs: chex.Array, action: chex.Array) -> chex.Array:
+        chex.assert_rank([obs, action], 2)
+        chex.assert_axis_dimension(obs, 1, self.state_dim)
+        chex.assert_equal_shape_prefix([obs, action], 1)
+        x = jnp.concatenate([obs, action], axis=-1)
+        out = MLP(self.hidden, self.state_dim + 1, self.activation, self.init_std)(x)
+        if self.predict_delta:
+            out = out.at[:, : self.state_dim].add(obs)
+        chex.assert_shape(out, (obs.shape[0], self.state_dim + 1))
+        return out
+
+
+def make_actor(
+    action_dim: int,
+    hidden: tuple[int, ...] = PAPER_HIDDEN,
+    activation: str = PAPER_ACTIVATION,
+    init_std: float = PAPER_INIT_STD,
+) -> Actor:
+    """The actor with the paper's architecture unless overridden."""
+    return Actor(action_dim, tuple(hidden), activation, init_std)
+
+
+def make_critic(
+    hidden: tuple[int, ...] = PAPER_HIDDEN,
+    activation: str = PAPER_ACTIVATION,
+    init_std: float = PAPER_INIT_STD,
+) -> Critic:
+    """The critic with the paper's architecture unless overridden."""
+    return Critic(tuple(hidden), activation, init_std)
+
+
+def make_predictor(
+    state_dim: int,
+    predict_delta: bool = True,
+    hidden: tuple[int, ...] = PAPER_HIDDEN,
+    activation: str = PAPER_ACTIVATION,
+    init_std: float = PAPER_INIT_STD,
+) -> Predictor:
+    """The CE predictor with the paper's architecture unless overridden."""
+    return Predictor(state_dim, predict_delta, tuple(hidden), activation, init_std)

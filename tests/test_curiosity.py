@@ -1,0 +1,85 @@
+"""CE predictor loss, intrinsic reward and update (hfojax.curiosity)."""
+
+import functools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from hfojax import curiosity, networks
+
+S, A, B = 59, 8, 32
+HYPER = curiosity.PredictorHyper()
+
+
+@jax.jit
+def _batch(key):
+    ks = jax.random.split(key, 4)
+    batch = {
+        "obs": jax.random.normal(ks[0], (B, S)),
+        "action": jax.random.normal(ks[1], (B, A)),
+        "next_obs": jax.random.normal(ks[2], (B, S)),
+    }
+    return batch, (jax.random.uniform(ks[3], (B,)) < 0.2).astype(jnp.float32)
+
+
+@pytest.mark.parametrize("delta", [False, True])
+def test_intrinsic_reward_matches_numpy_for_linear_predictor(delta):
+    pred = networks.make_predictor(S, predict_delta=delta, hidden=(), init_std=0.1)
+    state = curiosity.init_predictor(
+        jax.random.PRNGKey(0), predictor=pred, hyper=HYPER, state_dim=S, action_dim=A
+    )
+    batch, reward = _batch(jax.random.PRNGKey(1))
+    dense = state.params["params"]["MLP_0"]["Dense_0"]
+    w, b = np.asarray(dense["kernel"], np.float64), np.asarray(dense["bias"], np.float64)
+    obs, act, nxt = (np.asarray(batch[k], np.float64) for k in ("obs", "action", "next_obs"))
+    out = np.concatenate([obs, act], 1) @ w + b
+    if delta:
+        out[:, :S] += obs
+    err = out - np.concatenate([nxt, np.asarray(reward)[:, None]], 1)
+    expected = np.sqrt((err ** 2).sum(1))
+    args = (state.params, batch["obs"], batch["action"], batch["next_obs"], reward)
+    ir = jax.jit(functools.partial(curiosity.intrinsic_reward, predictor=pred))(*args)
+    assert ir.shape == (B,)
+    np.testing.assert_allclose(ir, expected, rtol=1e-4)
+    loss = jax.jit(functools.partial(curiosity.predictor_loss, predictor=pred))(*args)
+    np.testing.assert_allclose(loss, np.mean(expected ** 2), rtol=1e-4)
+
+
+def test_predictor_loss_decreases_on_fixed_batch():
+    pred = networks.make_predictor(S, hidden=(64, 64))
+    state = curiosity.init_predictor(
+        jax.random.PRNGKey(0), predictor=pred, hyper=HYPER, state_dim=S, action_dim=A
+    )
+    batch, reward = _batch(jax.random.PRNGKey(1))
+    step = jax.jit(functools.partial(curiosity.predictor_update, predictor=pred, hyper=HYPER))
+
+    def body(s, _):
+        return step(s, batch, reward)
+
+    state, losses = jax.lax.scan(body, state, None, length=200)
+    assert bool(jnp.all(jnp.isfinite(losses)))
+    assert float(losses[-1]) < 0.5 * float(losses[0])
+    assert int(state.step) == 200 and state.step.dtype == jnp.int32
+
+
+def test_vmapped_predictor_update_over_seeds():
+    pred = networks.make_predictor(S, hidden=(16,))
+    n = 3
+    states = jax.jit(jax.vmap(
+        lambda k: curiosity.init_predictor(k, predictor=pred, hyper=HYPER, state_dim=S, action_dim=A)
+    ))(jax.random.split(jax.random.PRNGKey(0), n))
+    batches, rewards = jax.vmap(_batch)(jax.random.split(jax.random.PRNGKey(1), n))
+    step = jax.jit(jax.vmap(functools.partial(curiosity.predictor_update, predictor=pred, hyper=HYPER)))
+    new, losses = step(states, batches, rewards)
+    assert losses.shape == (n,) and bool(jnp.all(jnp.isfinite(losses)))
+    pick = lambda t: jax.tree.map(lambda x: x[2], t)  # noqa: E731
+    _, single = jax.jit(functools.partial(curiosity.predictor_update, predictor=pred, hyper=HYPER))(
+        pick(states), pick(batches), rewards[2]
+    )
+    np.testing.assert_allclose(losses[2], single, rtol=1e-5)
+    ir = jax.jit(jax.vmap(functools.partial(curiosity.intrinsic_reward, predictor=pred)))(
+        new.params, batches["obs"], batches["action"], batches["next_obs"], rewards
+    )
+    assert ir.shape == (n, B) and bool(jnp.all(ir >= 0))
