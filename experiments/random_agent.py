@@ -20,7 +20,7 @@ from hfojax.rollout import make_rollout, summary
 N_KINDS = 3
 
 
-def policy(key, obs):
+def policy(_, key, obs):
     del obs
     return sample_flat(key, N_KINDS)
 

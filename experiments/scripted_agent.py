@@ -25,7 +25,7 @@ def angle(obs, sin_index):
     return jnp.degrees(jnp.arctan2(obs[sin_index], obs[sin_index + 1]))
 
 
-def policy(key, obs):
+def policy(_, key, obs):
     """Kick at the goal centre when kickable; else turn to the ball, then dash."""
     del key
     ball, goal = angle(obs, BALL_PROXIMITY - 2), angle(obs, GOAL_PROXIMITY - 2)

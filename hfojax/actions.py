@@ -60,6 +60,16 @@ def bounds(n_kinds: int, dash_power_min: float = 0.0) -> tuple[np.ndarray, np.nd
     return np.asarray(lo[:size], np.float32), np.asarray(hi[:size], np.float32)
 
 
+def denormalize(unit: jax.Array, n_kinds: int, dash_power_min: float = 0.0) -> jax.Array:
+    """Map a flat output in [-1, 1] per entry to the bounds of `bounds`, affinely.
+
+    Lets a learner work in normalised units (every output in [-1, 1], so the
+    critic's inputs are of one scale) while the environment gets physical ones.
+    """
+    lo, hi = bounds(n_kinds, dash_power_min)
+    return lo + (jnp.asarray(unit) + 1.0) * (0.5 * (hi - lo))
+
+
 def from_flat(flat: jax.Array, n_kinds: int) -> Action:
     """Map one flat actor output to an Action (argmax over the scores).
 

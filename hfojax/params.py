@@ -192,6 +192,10 @@ def validate(params: EnvParams) -> EnvParams:
         value = getattr(params, name)
         if _is_concrete(value) and np.any(np.asarray(value) != np.round(np.asarray(value))):
             raise ValueError(f"EnvParams.{name} = {value!r} must be an integer")
+    for name in _BOOL_FIELDS:
+        value = getattr(params, name)
+        if _is_concrete(value) and np.asarray(value).dtype != np.bool_:
+            raise ValueError(f"EnvParams.{name} = {value!r} must be True or False")
     return params
 
 

@@ -5,7 +5,7 @@ Used by the random and scripted agents and the environment benchmark.
 
 from __future__ import annotations
 
-from typing import Callable
+from typing import Any, Callable
 
 import jax
 import jax.numpy as jnp
@@ -14,12 +14,12 @@ from hfojax import referee
 from hfojax.env import HFOEnv
 from hfojax.params import EnvParams
 
-Policy = Callable[[jax.Array, jax.Array], jax.Array]  # (key, obs [59]) -> flat action
+Policy = Callable[[Any, jax.Array, jax.Array], jax.Array]  # (policy_params, key, obs [59]) -> flat action
 
 
 def make_rollout(env: HFOEnv, policy: Policy, episodes: int, max_envs: int = 8192,
                  max_episode_steps: int = 501):
-    """`run(key, params) -> counts` for exactly `episodes` episodes.
+    """`run(key, params, policy_params=None) -> counts` for exactly `episodes` episodes.
 
     min(episodes, max_envs) lanes run in parallel, each counting its first
     quota of episodes (quotas differ by at most one); the scan lasts long
@@ -32,14 +32,14 @@ def make_rollout(env: HFOEnv, policy: Policy, episodes: int, max_envs: int = 819
                         jnp.int32)
     n_steps = -(-episodes // n_envs) * max_episode_steps
     step = jax.vmap(env.step, in_axes=(0, 0, 0, None))
-    act = jax.vmap(policy)
+    act = jax.vmap(policy, in_axes=(None, 0, 0))
 
     @jax.jit
-    def run(key, params: EnvParams):
+    def run(key, params: EnvParams, policy_params=None):
         def body(carry, key):
             obs, state, finished, counts, goal_steps, invalid = carry
             k_act, k_step = jax.random.split(key)
-            action = act(jax.random.split(k_act, n_envs), obs)
+            action = act(policy_params, jax.random.split(k_act, n_envs), obs)
             obs, state, _, terminated, truncated, info = step(
                 jax.random.split(k_step, n_envs), state, action, params)
             live = finished < quota

@@ -1,0 +1,212 @@
+"""One frozen `Config` holds every hyperparameter, with its source.
+
+Sources: [P] the paper (`../shared/seed/`), [R] the authors' reference code,
+[H] Hausknecht and Stone 2016 (parametrised-action DDPG), [F] the prototype's
+findings (`../shared/spec/FINDINGS.md`), [Q] chosen here to fit a 2-core CPU.
+See `../shared/spec/ALGORITHM.md` for where [P] and [R] differ.
+
+Agents are configs, not code paths (`AGENTS`): DDPG, DDPG + CE, DDPG + CE +
+RMR, and DDPG with the hand-crafted reward differ only in fields. Presets
+(`PRESETS`): `paper` (the paper's text), `reference` (the authors' code) and
+`quick` (sized for a 2-core CPU, the same task and rules). Build one with
+`make_config(preset, agent, **overrides)`; it is validated.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from typing import Any
+
+from hfojax.params import REWARD_BINARY, REWARD_HAND_CRAFTED
+
+EPSILON_SCHEDULES = ("paper", "reference", "linear")
+
+
+@dataclasses.dataclass(frozen=True)
+class Config:
+    preset: str = "quick"
+    agent: str = "ce-rmr"
+    # --- agent (AGENTS) ---
+    curiosity: bool = True  # [P] Curious Exploration: predictor + explorer
+    rmr: bool = True  # [P] Return-based Memory Restoration replay
+    reward_kind: int = REWARD_BINARY  # [P] binary; hand-crafted: [H]
+    reward_scale: float = 5.0  # [P] r = 5 I_goal; [R] 1
+    epsilon_schedule: str = "paper"  # [P] x factor per rewarded step; [R] -0.001; [H] linear
+    # --- environment: the paper's task and rules ---
+    n_envs: int = 128  # parallel episodes per seed [Q]
+    n_kinds: int = 3  # [P][R] DASH, TURN, KICK
+    dash_power_min: float = 0.0  # [P][R] dash power in [0, 100]
+    frames_per_trial: int = 500  # [P]
+    untouched_time: int = 100  # HFO default
+    noise: bool = True  # HFO default
+    terminal_on_timeout: bool = True  # [R][H] every episode end is terminal
+    normalized_actions: bool = False  # [Q] actor works in [-1, 1] units (actions.denormalize)
+    # --- networks ---
+    hidden: tuple = (1024, 512, 256, 128)  # [P][H]
+    activation: str = "leaky_relu"  # [P][H] slope 0.01
+    init_std: float = 0.01  # [P][H] N(0, 0.01) weights, zero biases
+    predictor_hidden: tuple = (1024, 512, 256, 128)  # [P] (same MLP shape)
+    predict_delta: bool = True  # [F] predicting s' - s learned, s' did not
+    # --- DDPG ---
+    lr_actor: float = 1e-3  # [P]
+    lr_critic: float = 1e-3  # [P]
+    adam_b1: float = 0.95  # [P]; [R] torch default 0.9
+    adam_b2: float = 0.999
+    clip_norm: float = 10.0  # [H]
+    tau: float = 1e-3  # [H]; [R] 1e-4
+    gamma: float = 0.99  # [H]
+    beta: float = 0.2  # [H] mixed MC / TD target
+    predictor_lr: float = 1e-3  # [R]
+    batch_size: int = 32  # [H]; [R] 256
+    replay_capacity: int = 500_000  # [H]; [R] 1e6
+    rmr_alpha: float = 1.0  # [P] f = exp(-alpha * return)
+    # --- schedule of one training iteration: every env steps once, then updates ---
+    updates_per_iter: int = 64  # updates (exploiter, explorer, predictor) per iteration
+    update_every: int = 1  # iterations between update rounds (for ratios below 1 / n_envs)
+    warmup_iters: int = 1000  # [R] 1000 steps of explorer-only acting, no training
+    # --- exploration ---
+    epsilon_start: float = 1.0  # [R][H]
+    epsilon_floor: float = 0.1  # [R][H]
+    epsilon_factor: float = 0.999  # [P] "a constant factor" (value not given)
+    epsilon_decrement: float = 1e-3  # [R]
+    epsilon_anneal_updates: int = 10_000  # [H] 1.0 -> 0.1 over 10,000 updates
+    explorer_random: bool = True  # [R] explorer plays random with prob max(0.1, 1 - 3e-5 n)
+    explorer_random_rate: float = 3e-5  # [R]
+    explorer_random_floor: float = 0.1  # [R]
+    intrinsic_fresh: bool = False  # [R] stored at collection; True: recomputed when sampled
+    # --- run length and evaluation ---
+    train_iters: int = 78_125  # [P] ~50,000 episodes of ~100 steps at 64 envs
+    chunk_iters: int = 2_000  # iterations per compiled chunk (host writes metrics between)
+    eval_episodes: int = 1000  # [P] 1000 test episodes
+
+    def to_json(self) -> str:
+        return json.dumps(dataclasses.asdict(self), indent=1, sort_keys=True)
+
+    @property
+    def staging_window(self) -> int:
+        """Delay-line length: the longest episode, frames_per_trial + 1 steps (hfojax.env)."""
+        return self.frames_per_trial + 1
+
+    @property
+    def update_to_data(self) -> float:
+        """Updates per collected transition."""
+        return self.updates_per_iter / (self.n_envs * self.update_every)
+
+
+AGENTS: dict[str, dict[str, Any]] = {
+    "ddpg": dict(curiosity=False, rmr=False, reward_kind=REWARD_BINARY,
+                 epsilon_schedule="linear"),
+    "ce": dict(curiosity=True, rmr=False, reward_kind=REWARD_BINARY),
+    "ce-rmr": dict(curiosity=True, rmr=True, reward_kind=REWARD_BINARY),
+    "ddpg-shaped": dict(curiosity=False, rmr=False, reward_kind=REWARD_HAND_CRAFTED,
+                        epsilon_schedule="linear"),
+}
+
+PRESETS: dict[str, dict[str, Any]] = {
+    # The paper's text: its networks and settings; 64 parallel episodes so a GPU is busy.
+    "paper": dict(n_envs=64, updates_per_iter=64, epsilon_schedule="paper"),
+    # The authors' code: one episode at a time, 0.1 updates per step, batch 256.
+    "reference": dict(
+        n_envs=1, updates_per_iter=1, update_every=10, batch_size=256, replay_capacity=1_000_000,
+        tau=1e-4, adam_b1=0.9, reward_scale=1.0, epsilon_schedule="reference",
+        train_iters=5_000_000),
+    # A 2-core CPU: small networks, many parallel episodes, a low update-to-data ratio [F].
+    "quick": dict(
+        n_envs=128, normalized_actions=True, hidden=(128, 128), predictor_hidden=(128, 128), init_std=0.0,
+        lr_actor=1e-4, lr_critic=1e-3, tau=5e-3, batch_size=128, replay_capacity=200_000,
+        updates_per_iter=4, warmup_iters=600, epsilon_schedule="paper", epsilon_factor=0.995,
+        explorer_random_rate=1e-4, train_iters=40_000, chunk_iters=2_000, eval_episodes=1000),
+}
+
+def _check(cfg: Config) -> Config:
+    def fail(name, allowed):
+        raise ValueError(f"Config.{name} = {getattr(cfg, name)!r}: {allowed}")
+
+    if cfg.agent not in AGENTS:
+        fail("agent", f"must be one of {sorted(AGENTS)}")
+    if cfg.preset not in PRESETS:
+        fail("preset", f"must be one of {sorted(PRESETS)}")
+    if cfg.epsilon_schedule not in EPSILON_SCHEDULES:
+        fail("epsilon_schedule", f"must be one of {list(EPSILON_SCHEDULES)}")
+    if cfg.n_kinds not in (3, 4):
+        fail("n_kinds", "must be 3 or 4")
+    if cfg.reward_kind not in (REWARD_BINARY, REWARD_HAND_CRAFTED):
+        fail("reward_kind", "must be 0 (binary) or 1 (hand-crafted)")
+    if cfg.activation not in ("leaky_relu", "relu", "tanh"):
+        fail("activation", "must be leaky_relu, relu or tanh")
+    positive_int = ("n_envs", "batch_size", "replay_capacity", "update_every", "train_iters",
+                    "chunk_iters", "eval_episodes", "frames_per_trial", "untouched_time",
+                    "epsilon_anneal_updates")
+    for name in positive_int:
+        v = getattr(cfg, name)
+        if not isinstance(v, int) or isinstance(v, bool) or v < 1:
+            fail(name, "must be an integer >= 1")
+    for name in ("updates_per_iter", "warmup_iters"):
+        v = getattr(cfg, name)
+        if not isinstance(v, int) or isinstance(v, bool) or v < 0:
+            fail(name, "must be an integer >= 0")
+    unit = ("adam_b1", "adam_b2", "gamma", "beta", "epsilon_start", "epsilon_floor",
+            "explorer_random_floor")
+    for name in unit:
+        v = getattr(cfg, name)
+        if not isinstance(v, (int, float)) or not 0.0 <= v <= 1.0:
+            fail(name, "must be in [0, 1]")
+    for name in ("tau", "epsilon_factor"):
+        v = getattr(cfg, name)
+        if not isinstance(v, (int, float)) or not 0.0 < v <= 1.0:
+            fail(name, "must be in (0, 1]")
+    positive = ("lr_actor", "lr_critic", "predictor_lr", "clip_norm", "reward_scale")
+    for name in positive:
+        v = getattr(cfg, name)
+        if not isinstance(v, (int, float)) or not v > 0.0 or v != v or v == float("inf"):
+            fail(name, "must be a finite number > 0")
+    for name in ("rmr_alpha", "epsilon_decrement", "explorer_random_rate", "init_std",
+                 "dash_power_min"):
+        v = getattr(cfg, name)
+        if not isinstance(v, (int, float)) or v != v or abs(v) == float("inf"):
+            fail(name, "must be a finite number")
+    if cfg.rmr_alpha < 0:
+        fail("rmr_alpha", "must be >= 0")
+    if not -100.0 <= cfg.dash_power_min <= 0.0:
+        fail("dash_power_min", "must be in [-100, 0]")
+    for name in ("hidden", "predictor_hidden"):
+        v = getattr(cfg, name)
+        if not isinstance(v, tuple) or not v or not all(isinstance(h, int) and h >= 1 for h in v):
+            fail(name, "must be a non-empty tuple of positive integers")
+    if cfg.batch_size > cfg.replay_capacity:
+        fail("batch_size", f"must be <= replay_capacity ({cfg.replay_capacity})")
+    if cfg.n_envs > cfg.replay_capacity:
+        fail("n_envs", f"must be <= replay_capacity ({cfg.replay_capacity})")
+    for name in ("curiosity", "rmr", "noise", "terminal_on_timeout", "predict_delta",
+                 "normalized_actions",
+                 "explorer_random", "intrinsic_fresh"):
+        if not isinstance(getattr(cfg, name), bool):
+            fail(name, "must be true or false")
+    return cfg
+
+
+FIELDS = {f.name: f for f in dataclasses.fields(Config)}
+
+
+def make_config(preset: str = "quick", agent: str = "ce-rmr", **overrides: Any) -> Config:
+    """The preset's config for an agent, with overrides; raises ValueError naming a bad field."""
+    if preset not in PRESETS:
+        raise ValueError(f"unknown preset {preset!r}: choose one of {sorted(PRESETS)}")
+    if agent not in AGENTS:
+        raise ValueError(f"unknown agent {agent!r}: choose one of {sorted(AGENTS)}")
+    unknown = sorted(set(overrides) - set(FIELDS))
+    if unknown:
+        raise ValueError(f"unknown Config field(s): {', '.join(unknown)}")
+    values = {**PRESETS[preset], **AGENTS[agent], **overrides, "preset": preset, "agent": agent}
+    for name in ("hidden", "predictor_hidden"):
+        if isinstance(values.get(name), list):
+            values[name] = tuple(values[name])
+    return _check(Config(**values))
+
+
+def from_dict(values: dict[str, Any]) -> Config:
+    """A config from `to_json`'s dict (e.g. a run directory's config.json), validated."""
+    values = dict(values)
+    preset, agent = values.pop("preset", "quick"), values.pop("agent", "ce-rmr")
+    return make_config(preset, agent, **values)

@@ -1,0 +1,310 @@
+"""The paper's learning system in one compiled program (PureJaxRL style).
+
+    train = make_train(config)          # -> train(key) -> (TrainState, metrics)
+    state, metrics = jax.jit(train)(key)
+    jax.vmap(train)(keys)               # independent seeds, one program
+
+One iteration (`Trainer.iteration`), read top to bottom:
+1. act: per environment, the explorer with probability epsilon (always during
+   warm-up), else the exploiter's argmax action [P]; without Curious
+   Exploration the "explorer" is a uniformly random action (epsilon-greedy [H]);
+   the CE explorer itself plays random with probability
+   max(floor, 1 - rate * calls) [R];
+2. step every environment (auto-reset inside `HFOEnv.step`);
+3. intrinsic reward = the predictor's error on the new transition [R];
+4. stage the transition; the one staged `window` steps ago leaves with its
+   Monte Carlo returns (`hfojax.staging`) and enters the replay (FIFO or RMR);
+5. anneal epsilon;
+6. `updates_per_iter` rounds of exploiter DDPG, explorer DDPG and predictor
+   updates on replay batches, every `update_every` iterations once learning
+   has started (after `warmup_iters`, and once the replay holds a batch).
+
+Conditions 4 and 6 depend only on the iteration number, which is the same for
+every seed, so they stay real branches under `jax.vmap` (no copy of the replay).
+Metrics come back stacked over iterations; `Trainer.chunk` runs a fixed number
+of iterations so a host loop can write them between compiled chunks.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+from functools import partial
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from flax import struct
+
+from hfojax import actions, curiosity, ddpg, networks, replay, schedules, staging
+from hfojax.config import Config
+from hfojax.env import EnvState, HFOEnv
+from hfojax.params import EnvParams, make_params
+from hfojax.referee import GOAL, IN_GAME, OUT_OF_BOUNDS, OUT_OF_TIME
+from hfojax.rollout import make_rollout, summary
+
+
+@struct.dataclass
+class TrainState:
+    exploiter: ddpg.AgentState
+    explorer: Any  # ddpg.AgentState, or None without Curious Exploration
+    predictor: Any  # curiosity.PredictorState, or None
+    replay: Any
+    staging: staging.StagingState
+    env_state: EnvState
+    obs: jax.Array  # [n_envs, 59]
+    epsilon: jax.Array
+    explorer_calls: jax.Array  # int32
+    n_updates: jax.Array  # int32
+    key: jax.Array
+
+
+def env_params(config: Config) -> EnvParams:
+    """The environment of a config: HFO's defaults with the config's rules and reward."""
+    return make_params(reward_kind=config.reward_kind, reward_scale=config.reward_scale,
+                       frames_per_trial=config.frames_per_trial,
+                       untouched_time=config.untouched_time, noise=config.noise)
+
+
+def to_env_action(config: Config, flat):
+    """The environment's flat action from the learner's (denormalised if normalised)."""
+    if config.normalized_actions:
+        return actions.denormalize(flat, config.n_kinds, config.dash_power_min)
+    return flat
+
+
+class Nets(NamedTuple):
+    actor: Any
+    critic: Any
+    predictor: Any
+
+
+def make_nets(config: Config, action_dim: int, state_dim: int) -> Nets:
+    return Nets(
+        actor=networks.make_actor(action_dim, config.hidden, config.activation, config.init_std),
+        critic=networks.make_critic(config.hidden, config.activation, config.init_std),
+        predictor=networks.make_predictor(state_dim, config.predict_delta,
+                                          config.predictor_hidden, config.activation,
+                                          config.init_std))
+
+
+class Trainer:
+    """Pure functions of one seed's training, built from a Config."""
+
+    def __init__(self, config: Config):
+        self.config = c = config
+        self.env = HFOEnv(c.n_kinds)
+        self.params = env_params(c)
+        self.state_dim, self.action_dim = self.env.observation_dim, self.env.action_dim
+        self.nets = make_nets(c, self.action_dim, self.state_dim)
+        self.hyper = ddpg.DDPGHyper(lr_actor=c.lr_actor, lr_critic=c.lr_critic,
+                                    adam_b1=c.adam_b1, adam_b2=c.adam_b2, clip_norm=c.clip_norm,
+                                    tau=c.tau, gamma=c.gamma, beta=c.beta)
+        self.pred_hyper = curiosity.PredictorHyper(lr=c.predictor_lr, clip_norm=c.clip_norm)
+        self.lo, self.hi = actions.bounds(c.n_kinds, c.dash_power_min)
+        if c.normalized_actions:
+            self.lo, self.hi = -np.ones_like(self.lo), np.ones_like(self.hi)
+        self.buffer = (replay.make_rmr(c.replay_capacity, c.rmr_alpha) if c.rmr
+                       else replay.make_fifo(c.replay_capacity))
+        self.window = c.staging_window
+        # Learning starts after warm-up, once the replay holds at least one batch.
+        self.learn_start = max(c.warmup_iters,
+                               self.window + math.ceil(c.batch_size / c.n_envs))
+        self._agent_update = partial(ddpg.update, actor=self.nets.actor, critic=self.nets.critic,
+                                     hyper=self.hyper)
+
+    # --- state -------------------------------------------------------------
+    def _example_transition(self):
+        f32 = jnp.float32
+        return {"obs": jnp.zeros(self.state_dim, f32), "action": jnp.zeros(self.action_dim, f32),
+                "reward": f32(0), "intrinsic": f32(0), "next_obs": jnp.zeros(self.state_dim, f32),
+                "terminal": f32(0)}
+
+    def init(self, key) -> TrainState:
+        c = self.config
+        k_exploit, k_explore, k_pred, k_env, k_run = jax.random.split(key, 5)
+        agent = partial(ddpg.init, actor=self.nets.actor, critic=self.nets.critic,
+                        hyper=self.hyper, state_dim=self.state_dim, action_dim=self.action_dim)
+        example = self._example_transition()
+        item = {**example, "mc_return": jnp.float32(0), "mc_return_int": jnp.float32(0)}
+        obs, env_state = jax.vmap(self.env.reset, in_axes=(0, None))(
+            jax.random.split(k_env, c.n_envs), self.params)
+        return TrainState(
+            exploiter=agent(k_exploit),
+            explorer=agent(k_explore) if c.curiosity else None,
+            predictor=curiosity.init_predictor(
+                k_pred, predictor=self.nets.predictor, hyper=self.pred_hyper,
+                state_dim=self.state_dim, action_dim=self.action_dim) if c.curiosity else None,
+            replay=self.buffer.init(item),
+            staging=staging.init(example, c.n_envs, self.window),
+            env_state=env_state, obs=obs, epsilon=jnp.float32(c.epsilon_start),
+            explorer_calls=jnp.int32(0), n_updates=jnp.int32(0), key=k_run)
+
+    # --- one iteration -----------------------------------------------------
+    def _act(self, state: TrainState, key, it):
+        """Behaviour actions [n_envs, A] and how many came from the explorer."""
+        c = self.config
+        k_explore, k_rand, k_random_explorer = jax.random.split(key, 3)
+        n = c.n_envs
+        exploit = self.nets.actor.apply(state.exploiter.actor_params, state.obs)
+        random_flat = jax.random.uniform(k_rand, (n, self.action_dim), minval=self.lo,
+                                         maxval=self.hi)
+        if c.curiosity:
+            explore = self.nets.actor.apply(state.explorer.actor_params, state.obs)
+            if c.explorer_random:
+                p_random = schedules.explorer_random_prob(
+                    state.explorer_calls, c.explorer_random_rate, c.explorer_random_floor)
+                plays_random = jax.random.uniform(k_random_explorer, (n,)) < p_random
+                explore = jnp.where(plays_random[:, None], random_flat, explore)
+        else:
+            explore = random_flat
+        epsilon = jnp.where(it < self.learn_start, 1.0, state.epsilon)
+        use_explorer = jax.random.uniform(k_explore, (n,)) < epsilon
+        flat = jnp.where(use_explorer[:, None], explore, exploit)
+        return flat, jnp.sum(use_explorer).astype(jnp.int32)
+
+    def _anneal(self, state: TrainState, n_rewarded, n_updates):
+        c = self.config
+        if c.epsilon_schedule == "paper":
+            return schedules.paper_epsilon(state.epsilon, n_rewarded, c.epsilon_factor,
+                                           c.epsilon_floor)
+        if c.epsilon_schedule == "reference":
+            return schedules.reference_epsilon(state.epsilon, n_rewarded, c.epsilon_decrement,
+                                               c.epsilon_floor)
+        return schedules.linear_epsilon(n_updates, c.epsilon_start, c.epsilon_floor,
+                                        c.epsilon_anneal_updates)
+
+    def _update_round(self, agents, key):
+        """One exploiter, explorer and predictor update on one replay batch."""
+        c = self.config
+        exploiter, explorer, predictor, replay_state = agents
+        batch = self.buffer.sample(replay_state, key, c.batch_size)
+        exploiter, m = self._agent_update(exploiter, batch, batch["reward"], batch["mc_return"],
+                                          self.lo, self.hi)
+        metrics = {"critic_loss": m["critic_loss"], "actor_loss": m["actor_loss"], "q": m["q"],
+                   "finite": m["finite"]}
+        if c.curiosity:
+            intrinsic = batch["intrinsic"]
+            if c.intrinsic_fresh:
+                intrinsic = curiosity.intrinsic_reward(
+                    predictor.params, batch["obs"], batch["action"], batch["next_obs"],
+                    batch["reward"], predictor=self.nets.predictor)
+            explorer, me = self._agent_update(explorer, batch, intrinsic, batch["mc_return_int"],
+                                              self.lo, self.hi)
+            predictor, pred_loss = curiosity.predictor_update(
+                predictor, batch, batch["reward"], predictor=self.nets.predictor,
+                hyper=self.pred_hyper)
+            metrics.update(explorer_critic_loss=me["critic_loss"],
+                           explorer_actor_loss=me["actor_loss"], predictor_loss=pred_loss,
+                           finite=m["finite"] & me["finite"] & jnp.isfinite(pred_loss))
+        return (exploiter, explorer, predictor, replay_state), metrics
+
+    def _updates(self, state: TrainState, key):
+        agents = (state.exploiter, state.explorer, state.predictor, state.replay)
+        agents, metrics = jax.lax.scan(self._update_round, agents,
+                                       jax.random.split(key, self.config.updates_per_iter))
+        metrics = {k: (jnp.all(v) if k == "finite" else jnp.mean(v)) for k, v in metrics.items()}
+        return agents[:3], metrics
+
+    def _no_updates(self, state: TrainState, key):
+        metrics = jax.eval_shape(self._updates, state, key)[1]
+        zeros = jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), metrics)
+        return (state.exploiter, state.explorer, state.predictor), {**zeros, "finite": True}
+
+    def iteration(self, state: TrainState, it):
+        """One iteration (module docstring); `it` is the iteration number."""
+        c = self.config
+        key, k_act, k_env, k_replay, k_update = jax.random.split(state.key, 5)
+
+        flat, n_explorer = self._act(state, k_act, it)
+        obs, env_state, reward, terminated, truncated, info = jax.vmap(
+            self.env.step, in_axes=(0, 0, 0, None))(
+            jax.random.split(k_env, c.n_envs), state.env_state, to_env_action(c, flat),
+            self.params)
+        next_obs = info["final_observation"]
+        done = terminated | truncated
+        terminal = terminated | (truncated & c.terminal_on_timeout)
+        if c.curiosity:
+            intrinsic = curiosity.intrinsic_reward(state.predictor.params, state.obs, flat,
+                                                   next_obs, reward, predictor=self.nets.predictor)
+        else:
+            intrinsic = jnp.zeros_like(reward)
+
+        transition = {"obs": state.obs, "action": flat, "reward": reward, "intrinsic": intrinsic,
+                      "next_obs": next_obs, "terminal": terminal.astype(jnp.float32)}
+        staged, emitted, returns, _ = staging.push(
+            state.staging, transition, jnp.stack([reward, intrinsic], axis=-1), done, c.gamma)
+        items = {**emitted, "mc_return": returns[:, 0], "mc_return_int": returns[:, 1]}
+        replay_state = jax.lax.cond(
+            it >= self.window, lambda r: self.buffer.add(r, items, k_replay), lambda r: r,
+            state.replay)
+
+        learning = (it >= self.learn_start) & (it % c.update_every == 0)
+        state = state.replace(replay=replay_state)
+        (exploiter, explorer, predictor), upd = jax.lax.cond(
+            learning, self._updates, self._no_updates, state, k_update)
+        n_updates = state.n_updates + jnp.where(learning, c.updates_per_iter, 0).astype(jnp.int32)
+        n_rewarded = jnp.sum(reward > 0.0)
+        epsilon = self._anneal(state, n_rewarded, n_updates)
+
+        new_state = state.replace(
+            exploiter=exploiter, explorer=explorer, predictor=predictor, staging=staged,
+            env_state=env_state, obs=obs, epsilon=epsilon.astype(jnp.float32),
+            explorer_calls=state.explorer_calls + n_explorer, n_updates=n_updates, key=key)
+        outcome = jnp.where(done, info["outcome"], IN_GAME)
+        size = self.buffer.size(replay_state)
+        stored = jnp.arange(c.replay_capacity) < size
+        metrics = {
+            "episodes": jnp.sum(done).astype(jnp.int32),
+            "goals": jnp.sum(outcome == GOAL).astype(jnp.int32),
+            "outs": jnp.sum(outcome == OUT_OF_BOUNDS).astype(jnp.int32),
+            "timeouts": jnp.sum(outcome == OUT_OF_TIME).astype(jnp.int32),
+            "episode_outcome": outcome.astype(jnp.int8),
+            "episode_return": jnp.where(done, info["episode_return"], 0.0),
+            "episode_length": jnp.where(done, info["episode_length"], 0).astype(jnp.int16),
+            "epsilon": new_state.epsilon,
+            "intrinsic_mean": jnp.mean(intrinsic),
+            "replay_size": size,
+            "replay_mean_return": jnp.sum(jnp.where(stored, replay_state.storage["mc_return"],
+                                                    0.0)) / jnp.maximum(size, 1),
+            "updated": learning,
+            **upd,
+        }
+        return new_state, metrics
+
+    # --- many iterations ---------------------------------------------------
+    def run(self, state: TrainState, start, n_iters: int):
+        """`n_iters` iterations from iteration number `start`; metrics stacked."""
+        return jax.lax.scan(self.iteration, state, start + jnp.arange(n_iters, dtype=jnp.int32))
+
+    def evaluate(self, actor_params, key, episodes: int):
+        return evaluate(actor_params, self.config, key, episodes)
+
+
+def make_train(config: Config):
+    """`train(key) -> (TrainState, metrics)`: `config.train_iters` iterations, one scan."""
+    trainer = Trainer(config)
+
+    def train(key):
+        return trainer.run(trainer.init(key), jnp.int32(0), config.train_iters)
+
+    return train
+
+
+@functools.lru_cache(maxsize=16)
+def _evaluation_rollout(config: Config, episodes: int):
+    env = HFOEnv(config.n_kinds)
+    actor = make_nets(config, env.action_dim, env.observation_dim).actor
+
+    def policy(actor_params, _, obs):
+        return to_env_action(config, actor.apply(actor_params, obs[None])[0])
+
+    return make_rollout(env, policy, episodes, max_episode_steps=config.frames_per_trial + 1)
+
+
+def evaluate(actor_params, config: Config, key, episodes: int) -> dict:
+    """Greedy exploiter episodes in parallel: success rate, steps to goal, outcome shares."""
+    result = summary(_evaluation_rollout(config, episodes)(key, env_params(config), actor_params))
+    return {"success_rate": result["goal_rate"], "steps_to_goal": result["steps_per_goal"],
+            "shares": result["shares"], "episodes": result["episodes"]}

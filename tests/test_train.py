@@ -1,0 +1,105 @@
+"""The compiled train loop: finite losses, one trace, vmapped seeds, learning happens."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from hfojax import train as train_lib
+from hfojax.config import make_config
+from hfojax.params import REWARD_HAND_CRAFTED
+
+TINY = dict(n_envs=8, hidden=(32,), predictor_hidden=(32,), batch_size=16,
+            replay_capacity=4000, frames_per_trial=30, untouched_time=20, warmup_iters=40,
+            updates_per_iter=2, train_iters=120, chunk_iters=60)
+
+
+@pytest.fixture(scope="module")
+def tiny_run():
+    cfg = make_config("quick", "ce-rmr", **TINY)
+    traces = []
+
+    def counted(key):
+        traces.append(1)
+        return train_lib.make_train(cfg)(key)
+
+    train = jax.jit(counted)
+    out = train(jax.random.PRNGKey(0))
+    out2 = train(jax.random.PRNGKey(1))
+    return cfg, out, out2, traces
+
+
+def test_tiny_config_trains_with_finite_losses(tiny_run):
+    cfg, (state, metrics), _, _ = tiny_run
+    assert metrics["critic_loss"].shape == (cfg.train_iters,)
+    updated = np.asarray(metrics["updated"])
+    assert updated.sum() > 0
+    for name in ("critic_loss", "actor_loss", "explorer_critic_loss", "predictor_loss"):
+        assert np.all(np.isfinite(np.asarray(metrics[name])[updated])), name
+    assert bool(np.all(metrics["finite"]))
+    assert int(metrics["episodes"].sum()) > 0
+    assert int(state.n_updates) == int(updated.sum()) * cfg.updates_per_iter
+    assert int(metrics["replay_size"][-1]) == (cfg.train_iters - cfg.staging_window) * cfg.n_envs
+
+
+def test_train_compiles_once(tiny_run):
+    _, (_, m1), (_, m2), traces = tiny_run
+    assert len(traces) == 1
+    assert not np.allclose(np.asarray(m1["intrinsic_mean"]), np.asarray(m2["intrinsic_mean"]))
+
+
+def test_vmap_over_three_seeds_matches_single_runs():
+    cfg = make_config("quick", "ddpg", **{**TINY, "train_iters": 60})
+    train = train_lib.make_train(cfg)
+    keys = jax.random.split(jax.random.PRNGKey(3), 3)
+    _, batched = jax.jit(jax.vmap(train))(keys)
+    _, single = jax.jit(train)(keys[1])
+    assert batched["critic_loss"].shape == (3, 60)
+    np.testing.assert_allclose(batched["critic_loss"][1], single["critic_loss"], rtol=1e-4,
+                               atol=1e-6)
+    np.testing.assert_array_equal(batched["episodes"][1], single["episodes"])
+
+
+def test_chunks_equal_one_scan():
+    cfg = make_config("quick", "ce", **{**TINY, "train_iters": 80})
+    trainer = train_lib.Trainer(cfg)
+    run = jax.jit(trainer.run, static_argnums=2)
+    state = trainer.init(jax.random.PRNGKey(5))
+    whole, m_whole = run(state, jnp.int32(0), 80)
+    half, m1 = run(state, jnp.int32(0), 40)
+    half, m2 = run(half, jnp.int32(40), 40)
+    np.testing.assert_array_equal(np.concatenate([m1["episodes"], m2["episodes"]]),
+                                  m_whole["episodes"])
+    for a, b in zip(jax.tree.leaves(whole.exploiter), jax.tree.leaves(half.exploiter)):
+        np.testing.assert_array_equal(a, b)
+
+
+def test_critic_moves_toward_monte_carlo_returns():
+    """On the hand-crafted reward (dense), Q(s, a) on replayed transitions gets closer
+    to their Monte Carlo returns than at initialisation: learning, not only shapes."""
+    cfg = make_config("quick", "ddpg-shaped", **{**TINY, "hidden": (64, 64), "train_iters": 400,
+                                                 "updates_per_iter": 8, "beta": 1.0,
+                                                 "lr_critic": 3e-3})
+    assert cfg.reward_kind == REWARD_HAND_CRAFTED
+    trainer = train_lib.Trainer(cfg)
+    state0 = trainer.init(jax.random.PRNGKey(0))
+    state, _ = jax.jit(trainer.run, static_argnums=2)(state0, jnp.int32(0), cfg.train_iters)
+    batch = trainer.buffer.sample(state.replay, jax.random.PRNGKey(1), 2000)
+    critic = trainer.nets.critic
+
+    def mse(agent):
+        q = critic.apply(agent.critic_params, batch["obs"], batch["action"])
+        return float(jnp.mean((q - batch["mc_return"]) ** 2))
+
+    assert float(jnp.std(batch["mc_return"])) > 0.0
+    before, after = mse(state0.exploiter), mse(state.exploiter)
+    assert after < 0.5 * before, (before, after)
+
+
+def test_evaluate_reports_rates():
+    cfg = make_config("quick", "ddpg", **TINY)
+    state = train_lib.Trainer(cfg).init(jax.random.PRNGKey(0))
+    result = train_lib.evaluate(state.exploiter.actor_params, cfg, jax.random.PRNGKey(1), 20)
+    assert result["episodes"] == 20
+    assert 0.0 <= result["success_rate"] <= 1.0
+    assert abs(sum(result["shares"].values()) - 1.0) < 1e-6
