@@ -1,5 +1,7 @@
 """hfojax: Half Field Offense in pure JAX, with the paper's learning system."""
 
+__version__ = "0.1.0"
+
 from hfojax.actions import Action
 from hfojax.env import EnvState, HFOEnv
 from hfojax.params import EnvParams, from_server_param, make_params

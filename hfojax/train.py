@@ -260,6 +260,7 @@ class Trainer:
             "goals": jnp.sum(outcome == GOAL).astype(jnp.int32),
             "outs": jnp.sum(outcome == OUT_OF_BOUNDS).astype(jnp.int32),
             "timeouts": jnp.sum(outcome == OUT_OF_TIME).astype(jnp.int32),
+            "kicks": jnp.sum(info["kicked"]).astype(jnp.int32),
             "episode_outcome": outcome.astype(jnp.int8),
             "episode_return": jnp.where(done, info["episode_return"], 0.0),
             "episode_length": jnp.where(done, info["episode_length"], 0).astype(jnp.int16),

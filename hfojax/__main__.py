@@ -1,0 +1,5 @@
+import sys
+
+from hfojax.cli import main
+
+sys.exit(main())

@@ -1,0 +1,200 @@
+"""The `hfojax` command: train, evaluate, reproduce (the paper's Table 1), render.
+
+    hfojax train --agent ce-rmr --preset quick --seeds 5 --out runs/ce-rmr
+    hfojax train --resume runs/ce-rmr
+    hfojax evaluate runs/ce-rmr --episodes 1000
+    hfojax reproduce --preset quick --out runs/quick
+    hfojax render runs/ce-rmr --episodes 3 --out agent.gif
+
+Errors a user can cause (a wrong name, a missing or foreign run directory, a
+corrupt checkpoint, a bad value) print one line and exit non-zero.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import os
+import sys
+
+from hfojax.config import AGENTS, FIELDS, PRESETS, make_config
+
+
+class CliError(Exception):
+    pass
+
+
+def _override(text: str):
+    """`--set name=value`: value parsed as JSON, else taken as a string."""
+    if "=" not in text:
+        raise argparse.ArgumentTypeError(f"--set takes name=value, got {text!r}")
+    name, raw = text.split("=", 1)
+    if name not in FIELDS:
+        raise argparse.ArgumentTypeError(f"unknown config field {name!r}")
+    try:
+        value = json.loads(raw)
+    except json.JSONDecodeError:
+        value = raw
+    return name, tuple(value) if isinstance(value, list) else value
+
+
+def _positive(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"{value} must be >= 1")
+    return value
+
+
+def _config_from(args):
+    overrides = dict(args.set or [])
+    if args.config:
+        try:
+            with open(args.config) as f:
+                file_values = json.load(f)
+        except (OSError, json.JSONDecodeError) as exc:
+            raise CliError(f"--config {args.config}: {exc}") from None
+        if not isinstance(file_values, dict):
+            raise CliError(f"--config {args.config}: expected a JSON object of config fields")
+        unknown = sorted(set(file_values) - set(FIELDS))
+        if unknown:
+            raise CliError(f"--config {args.config}: unknown field(s) {', '.join(unknown)}")
+        overrides = {**file_values, **overrides}
+    overrides.pop("preset", None)
+    overrides.pop("agent", None)
+    return make_config(args.preset, args.agent, **overrides)
+
+
+def cmd_train(args) -> int:
+    from hfojax.runner import Run, config_diff, read_config
+
+    if args.resume:
+        config, seeds, seed = read_config(args.resume)
+        if args.set or args.config or args.agent or args.preset:
+            base = {k: v for k, v in dataclasses.asdict(config).items()
+                    if k not in ("agent", "preset")}
+            wanted = _config_from(argparse.Namespace(
+                **{**vars(args), "agent": args.agent or config.agent,
+                   "preset": args.preset or config.preset,
+                   "set": list(base.items()) + list(args.set or [])}))
+            diff = config_diff(config, wanted)
+            if diff:
+                raise CliError(f"--resume {args.resume}: the config differs from the run's "
+                               f"({'; '.join(diff)})")
+        return Run(config, args.resume, seeds, seed).train(resume=True)
+    if not args.out:
+        raise CliError("train needs --out DIR (or --resume DIR)")
+    args.agent, args.preset = args.agent or "ce-rmr", args.preset or "quick"
+    config = _config_from(args)
+    if os.path.exists(os.path.join(args.out, "checkpoint.msgpack")):
+        raise CliError(f"{args.out} already holds a run; use --resume {args.out} or another --out")
+    print(f"training {args.seeds} seed(s) of {config.agent} ({config.preset}) into {args.out}")
+    return Run(config, args.out, args.seeds, args.seed).train()
+
+
+def cmd_evaluate(args) -> int:
+    from hfojax.runner import evaluate_run
+
+    result = evaluate_run(args.run_dir, args.episodes)
+    for s, (rate, steps) in enumerate(zip(result["success_rate"], result["steps_to_goal"])):
+        print(f"seed {s}: success rate {rate:.3f}  steps to goal {steps:.1f}")
+    return 0
+
+
+def cmd_reproduce(args) -> int:
+    from hfojax.reproduce import reproduce
+
+    overrides = dict(args.set or [])
+    reproduce(args.preset, args.out, rounds=args.rounds, episodes=args.episodes,
+              agents=args.agents, overrides=overrides)
+    return 0
+
+
+def cmd_render(args) -> int:
+    import jax
+    import numpy as np
+
+    from hfojax import render
+    from hfojax.runner import Run, read_config
+    from hfojax.train import to_env_action
+
+    config, seeds, seed = read_config(args.run_dir)
+    run = Run(config, args.run_dir, seeds, seed)
+    state, _, _ = run.load()
+    trainer = run.trainer
+    actor_params = jax.tree.map(lambda x: x[args.seed_index], state.exploiter.actor_params)
+
+    def policy(params, _, obs):
+        return to_env_action(config, trainer.nets.actor.apply(params, obs[None])[0])
+
+    frames = []
+    for e in range(args.episodes):
+        states = render.record_episode(trainer.env, policy, jax.random.PRNGKey(e), trainer.params,
+                                       config.frames_per_trial + 1, policy_params=actor_params)
+        frames.append(states)
+    stacked = jax.tree.map(lambda *xs: np.concatenate(xs), *frames)
+    n = render.render_episode(stacked, trainer.params, args.out,
+                              title=f"{config.agent} exploiter")
+    print(f"wrote {args.out} ({n} frames, {args.episodes} episodes)")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="hfojax", description=__doc__.split("\n\n")[0])
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    def config_args(p, defaults: bool):
+        p.add_argument("--agent", choices=sorted(AGENTS), default="ce-rmr" if defaults else None)
+        p.add_argument("--preset", choices=sorted(PRESETS), default="quick" if defaults else None)
+        p.add_argument("--set", action="append", type=_override, metavar="FIELD=VALUE",
+                       help="override one Config field (JSON value), repeatable")
+        p.add_argument("--config", metavar="FILE.json", help="a JSON object of Config fields")
+
+    p = sub.add_parser("train", help="train N seeds in one vmapped program, in chunks")
+    config_args(p, defaults=False)
+    p.add_argument("--seeds", type=_positive, default=1)
+    p.add_argument("--seed", type=int, default=0, help="base random seed")
+    p.add_argument("--out", metavar="DIR")
+    p.add_argument("--resume", metavar="DIR", help="continue a run from its last checkpoint")
+    p.set_defaults(func=cmd_train)
+
+    p = sub.add_parser("evaluate", help="greedy test episodes of a run's exploiters")
+    p.add_argument("run_dir")
+    p.add_argument("--episodes", type=_positive, default=1000)
+    p.set_defaults(func=cmd_evaluate)
+
+    p = sub.add_parser("reproduce", help="the paper's Table 1 and figures")
+    p.add_argument("--preset", choices=sorted(PRESETS), default="quick")
+    p.add_argument("--out", required=True, metavar="DIR")
+    p.add_argument("--rounds", type=_positive, default=5)
+    p.add_argument("--episodes", type=_positive, default=1000, help="test episodes per round")
+    p.add_argument("--agents", nargs="+", choices=sorted(AGENTS),
+                   default=["ddpg", "ce", "ce-rmr", "ddpg-shaped"])
+    p.add_argument("--set", action="append", type=_override, metavar="FIELD=VALUE")
+    p.set_defaults(func=cmd_reproduce)
+
+    p = sub.add_parser("render", help="a GIF of a trained exploiter playing")
+    p.add_argument("run_dir")
+    p.add_argument("--episodes", type=_positive, default=3)
+    p.add_argument("--seed-index", type=int, default=0, help="which seed of the run")
+    p.add_argument("--out", required=True, metavar="FILE.gif")
+    p.set_defaults(func=cmd_render)
+    return parser
+
+
+def main(argv=None) -> int:
+    from hfojax.runner import RunError
+
+    args = build_parser().parse_args(argv)
+    try:
+        return args.func(args)
+    except (CliError, RunError, ValueError) as exc:
+        print(f"hfojax {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

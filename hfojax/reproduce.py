@@ -1,0 +1,167 @@
+"""`hfojax reproduce`: the paper's study, Table 1 and the figures.
+
+Each agent of Table 1 (binary reward: DDPG, DDPG + CE, DDPG + CE + RMR) and
+DDPG with the hand-crafted reward is trained for `rounds` rounds (independent
+seeds, one vmapped program per agent), then each round's exploiter plays
+`episodes` greedy test episodes. Writes, under the output directory, one run
+directory per agent, `table1.md`, `table1.json`, and the figures
+`fig4_reward.png`, `fig5_curiosity.png` and `success_rate.png`.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import time
+
+import numpy as np
+
+from hfojax.config import make_config
+from hfojax.runner import METRICS, Run, evaluate_run
+
+# Table 1 of the paper: success rate of the 5 rounds, 1000 test episodes each.
+PAPER_TABLE1 = {
+    "ddpg": [0.0, 0.0, 0.0, 0.0, 0.0],
+    "ce": [0.978, 0.977, 0.917, 0.867, 0.858],
+    "ce-rmr": [0.989, 0.988, 0.986, 0.964, 0.963],
+}
+# Hausknecht and Stone 2016 (hand-crafted reward): 0.80-1.00 scoring, 104-119 steps.
+PAPER_SHAPED = "0.80-1.00 (Hausknecht and Stone 2016)"
+LABELS = {"ddpg": "DDPG", "ce": "DDPG + CE", "ce-rmr": "DDPG + CE + RMR",
+          "ddpg-shaped": "DDPG, hand-crafted reward"}
+
+
+def read_metrics(run_dir: str) -> dict[int, list[dict]]:
+    """metrics.csv rows by seed."""
+    by_seed: dict[int, list[dict]] = {}
+    with open(os.path.join(run_dir, METRICS)) as f:
+        for row in csv.DictReader(f):
+            by_seed.setdefault(int(row["seed"]), []).append(row)
+    return by_seed
+
+
+def _series(rows_by_seed, column):
+    """[seeds, chunks] array of a column, and the iterations."""
+    seeds = sorted(rows_by_seed)
+    n = min(len(rows_by_seed[s]) for s in seeds)
+    values = np.array([[float(r[column] or "nan") for r in rows_by_seed[s][:n]] for s in seeds])
+    x = np.array([int(r["env_steps"]) for r in rows_by_seed[seeds[0]][:n]])
+    return x, values
+
+
+def reproduce(preset: str, out: str, rounds: int = 5, episodes: int = 1000,
+              agents=("ddpg", "ce", "ce-rmr", "ddpg-shaped"), overrides=None,
+              log=print) -> dict:
+    os.makedirs(out, exist_ok=True)
+    overrides = overrides or {}
+    results = {}
+    start = time.perf_counter()
+    for agent in agents:
+        config = make_config(preset, agent, **overrides)
+        run_dir = os.path.join(out, agent)
+        log(f"== {LABELS[agent]}: {rounds} rounds, {config.train_iters} iterations x "
+            f"{config.n_envs} episodes in parallel")
+        run = Run(config, run_dir, rounds, seed=0)
+        resume = os.path.exists(os.path.join(run_dir, "checkpoint.msgpack"))
+        code = run.train(resume=resume)
+        if code != 0:
+            raise RuntimeError(f"training {agent} stopped with exit code {code}")
+        evaluation = evaluate_run(run_dir, episodes)
+        rates = evaluation["success_rate"]
+        steps = [s for s, r in zip(evaluation["steps_to_goal"], rates) if r > 0]
+        results[agent] = {
+            "label": LABELS[agent], "success_rate": rates, "mean": float(np.mean(rates)),
+            "steps_to_goal": float(np.mean(steps)) if steps else None,
+            "paper": PAPER_TABLE1.get(agent),
+            "paper_mean": float(np.mean(PAPER_TABLE1[agent])) if agent in PAPER_TABLE1 else None,
+            "first_goal_iteration": evaluation["first_goal_iteration"],
+            "train_env_steps": config.train_iters * config.n_envs,
+        }
+        log(f"   success per round {np.round(rates, 3).tolist()}  mean {np.mean(rates):.3f}  "
+            f"({time.perf_counter() - start:.0f} s so far)")
+    wall = time.perf_counter() - start
+    summary = {"preset": preset, "rounds": rounds, "test_episodes": episodes,
+               "wall_s": round(wall, 1), "agents": results}
+    with open(os.path.join(out, "table1.json"), "w") as f:
+        json.dump(summary, f, indent=1)
+    with open(os.path.join(out, "table1.md"), "w") as f:
+        f.write(table_markdown(summary))
+    figures(out, agents)
+    log(f"wrote {out}/table1.md, table1.json and figures in {wall / 60:.1f} min")
+    return summary
+
+
+def table_markdown(summary: dict) -> str:
+    lines = [f"Table 1 (preset `{summary['preset']}`, {summary['rounds']} rounds, "
+             f"{summary['test_episodes']} test episodes each; wall time "
+             f"{summary['wall_s'] / 60:.1f} min)", "",
+             "| agent | success rate per round | mean | steps to goal | paper per round | "
+             "paper mean |", "|---|---|---|---|---|---|"]
+    for agent, r in summary["agents"].items():
+        paper = " ".join(f"{v:.3f}" for v in r["paper"]) if r["paper"] else PAPER_SHAPED
+        paper_mean = f"{r['paper_mean']:.3f}" if r["paper_mean"] is not None else ""
+        steps = f"{r['steps_to_goal']:.1f}" if r["steps_to_goal"] is not None else "-"
+        lines.append(f"| {r['label']} | {' '.join(f'{v:.3f}' for v in r['success_rate'])} | "
+                     f"{r['mean']:.3f} | {steps} | {paper} | {paper_mean} |")
+    return "\n".join(lines) + "\n"
+
+
+def figures(out: str, agents) -> None:
+    """Figure 4 and 5 analogues and the success rate over training (PNG)."""
+    from hfojax.render import _new_figure
+
+    runs = {a: read_metrics(os.path.join(out, a)) for a in agents
+            if os.path.exists(os.path.join(out, a, METRICS))}
+
+    def band(ax, x, values, label):
+        mean = np.nanmean(values, axis=0)
+        ax.plot(x, mean, label=label)
+        ax.fill_between(x, np.nanmin(values, axis=0), np.nanmax(values, axis=0), alpha=0.2)
+
+    fig = _new_figure((6, 4), 100)
+    ax = fig.add_subplot()
+    for agent in ("ddpg", "ce", "ce-rmr"):
+        if agent in runs:
+            band(ax, *_series(runs[agent], "mean_return"), LABELS[agent])
+    ax.set(xlabel="environment steps", ylabel="mean reward per episode",
+           title="Figure 4 analogue (binary reward; band: min-max over rounds)")
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(os.path.join(out, "fig4_reward.png"))
+
+    ce = "ce-rmr" if "ce-rmr" in runs else ("ce" if "ce" in runs else None)
+    if ce:
+        rows = runs[ce][0]
+        x = np.array([int(r["env_steps"]) for r in rows])
+        fig = _new_figure((6, 5), 100)
+        ax1, ax2 = fig.add_subplot(2, 1, 1), fig.add_subplot(2, 1, 2, sharex=None)
+        ax1.plot(x, [float(r["intrinsic_mean"]) for r in rows], color="tab:purple")
+        ax1.set(ylabel="intrinsic reward", title=f"Figure 5 analogue ({LABELS[ce]}, round 0)")
+        ax2.plot(x, [float(r["predictor_loss"] or "nan") for r in rows], color="tab:green")
+        ax2.set(xlabel="environment steps", ylabel="predictor loss")
+        kicks = [int(r["env_steps"]) for r in rows if int(r["kicks"]) > 0]
+        goal_it = int(rows[-1]["first_goal_iteration"])
+        n_envs = int(rows[0]["env_steps"]) // int(rows[0]["iteration"])
+        for axis in (ax1, ax2):
+            if kicks:
+                axis.axvline(kicks[0], color="tab:blue", ls="--", label="first ball contact")
+            if goal_it >= 0:
+                axis.axvline(goal_it * n_envs, color="tab:red", ls="--", label="first goal")
+        if kicks or goal_it >= 0:
+            ax1.legend(fontsize=8)
+        fig.tight_layout()
+        fig.savefig(os.path.join(out, "fig5_curiosity.png"))
+
+    fig = _new_figure((6, 4), 100)
+    ax = fig.add_subplot()
+    for agent, rows in runs.items():
+        band(ax, *_series(rows, "goal_rate"), LABELS[agent])
+        if agent in PAPER_TABLE1:
+            ax.axhline(np.mean(PAPER_TABLE1[agent]), ls=":", lw=1,
+                       color=ax.lines[-1].get_color())
+    ax.set(xlabel="environment steps", ylabel="goal rate of training episodes",
+           title="Success over training (dotted: the paper's Table 1 means)", ylim=(-0.02, 1.02))
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(os.path.join(out, "success_rate.png"))

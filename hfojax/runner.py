@@ -1,0 +1,297 @@
+"""Run directories: train N seeds in compiled chunks, write metrics and checkpoints.
+
+A run directory holds
+  config.json   the Config (and hfojax's version); `--resume` refuses another one,
+  metrics.csv   one row per chunk per seed, written after each chunk,
+  checkpoint.msgpack   the whole training state of every seed (replay included),
+                flax serialisation, written atomically (temp file, fsync, rename)
+                after the metrics of the same chunk,
+  evaluation.json      written by `evaluate`.
+A run stopped at any moment leaves the last complete checkpoint; on resume the
+metrics rows after it are dropped, so the run continues to the same numbers as
+an uninterrupted one (the chunk function is deterministic given its state).
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import io
+import json
+import os
+import signal
+import sys
+import time
+from typing import Any, Callable
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from flax import serialization
+
+from hfojax import __version__
+from hfojax.config import Config, from_dict
+from hfojax.train import Trainer
+
+CONFIG, METRICS, CHECKPOINT, EVALUATION = (
+    "config.json", "metrics.csv", "checkpoint.msgpack", "evaluation.json")
+FORMAT_VERSION = 1
+
+METRIC_COLUMNS = (
+    "seed", "chunk", "iteration", "env_steps", "episodes", "goals", "goal_rate", "outs",
+    "timeouts", "kicks", "mean_return", "mean_length", "epsilon", "critic_loss", "actor_loss", "q",
+    "explorer_critic_loss", "predictor_loss", "intrinsic_mean", "replay_size",
+    "replay_mean_return", "first_goal_iteration", "wall_s")
+
+
+class RunError(Exception):
+    """A run directory problem, reported as one line."""
+
+
+def atomic_write(path: str, data: bytes) -> None:
+    """Write a file so a reader sees the old or the new content, never a part."""
+    tmp = f"{path}.tmp{os.getpid()}"
+    with open(tmp, "wb") as f:
+        f.write(data)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+
+
+def read_config(run_dir: str) -> tuple[Config, int, int]:
+    """(config, seeds, base seed) of a run directory; RunError if it is not one."""
+    path = os.path.join(run_dir, CONFIG)
+    if not os.path.isdir(run_dir):
+        raise RunError(f"no run directory {run_dir!r}")
+    try:
+        with open(path) as f:
+            meta = json.load(f)
+    except FileNotFoundError:
+        raise RunError(f"{run_dir!r} is not a run directory (no {CONFIG})") from None
+    except json.JSONDecodeError as exc:
+        raise RunError(f"{path} is not valid JSON ({exc})") from None
+    if meta.get("format_version") != FORMAT_VERSION:
+        raise RunError(f"{path} is from another hfojax version (format "
+                       f"{meta.get('format_version')!r}, this one reads {FORMAT_VERSION})")
+    try:
+        return from_dict(meta["config"]), int(meta["seeds"]), int(meta["seed"])
+    except (KeyError, TypeError, ValueError) as exc:
+        raise RunError(f"{path}: bad config ({exc})") from None
+
+
+def config_diff(a: Config, b: Config) -> list[str]:
+    da, db = dataclasses.asdict(a), dataclasses.asdict(b)
+    return [f"{k}: {da[k]!r} -> {db[k]!r}" for k in da if da[k] != db[k]]
+
+
+class Run:
+    """Chunked training of `seeds` independent seeds of one config, in one vmapped program."""
+
+    def __init__(self, config: Config, run_dir: str, seeds: int, seed: int = 0):
+        self.config, self.run_dir, self.seeds, self.seed = config, run_dir, seeds, seed
+        self.trainer = Trainer(config)
+        self._chunk = jax.jit(jax.vmap(self.trainer.run, in_axes=(0, None, None)),
+                              static_argnums=2, donate_argnums=0)
+
+    # --- state and files ----------------------------------------------------
+    def keys(self):
+        return jax.random.split(jax.random.PRNGKey(self.seed), self.seeds)
+
+    def fresh_state(self):
+        return jax.jit(jax.vmap(self.trainer.init))(self.keys())
+
+    def write_config(self) -> None:
+        os.makedirs(self.run_dir, exist_ok=True)
+        meta = {"format_version": FORMAT_VERSION, "hfojax": __version__, "seeds": self.seeds,
+                "seed": self.seed, "config": dataclasses.asdict(self.config)}
+        atomic_write(os.path.join(self.run_dir, CONFIG), json.dumps(meta, indent=1).encode())
+
+    def save(self, state, iteration: int, first_goal) -> None:
+        blob = serialization.to_bytes({"state": state, "iteration": np.int64(iteration),
+                                       "first_goal": np.asarray(first_goal, np.int64)})
+        atomic_write(os.path.join(self.run_dir, CHECKPOINT), blob)
+
+    def load(self):
+        """(state, iteration, first_goal) of the last checkpoint; RunError if corrupt."""
+        path = os.path.join(self.run_dir, CHECKPOINT)
+        if not os.path.exists(path):
+            raise RunError(f"{self.run_dir!r} has no checkpoint yet ({CHECKPOINT})")
+        target = {"state": jax.eval_shape(lambda: self.fresh_state()), "iteration": np.int64(0),
+                  "first_goal": np.zeros(self.seeds, np.int64)}
+        target = jax.tree.map(lambda s: np.zeros(s.shape, s.dtype)
+                              if isinstance(s, jax.ShapeDtypeStruct) else s, target)
+        try:
+            with open(path, "rb") as f:
+                restored = serialization.from_bytes(target, f.read())
+            jax.tree.map(lambda a, b: _same_shape(a, b), target, restored)
+        except Exception as exc:  # msgpack / structure errors all mean "corrupt"
+            raise RunError(f"{path} is corrupt or truncated ({type(exc).__name__}: "
+                           f"{str(exc)[:120]})") from None
+        state = jax.tree.map(jnp.asarray, restored["state"])
+        return state, int(restored["iteration"]), np.asarray(restored["first_goal"])
+
+    def truncate_metrics(self, iteration: int) -> None:
+        """Keep the metrics rows up to `iteration` (those of the last checkpoint)."""
+        path = os.path.join(self.run_dir, METRICS)
+        if not os.path.exists(path):
+            return
+        with open(path) as f:
+            rows = [r for r in csv.DictReader(f) if int(r["iteration"]) <= iteration]
+        out = io.StringIO()
+        writer = csv.DictWriter(out, METRIC_COLUMNS)
+        writer.writeheader()
+        writer.writerows(rows)
+        atomic_write(path, out.getvalue().encode())
+
+    def append_metrics(self, rows: list[dict]) -> None:
+        path = os.path.join(self.run_dir, METRICS)
+        new = not os.path.exists(path)
+        with open(path, "a", newline="") as f:
+            writer = csv.DictWriter(f, METRIC_COLUMNS)
+            if new:
+                writer.writeheader()
+            writer.writerows(rows)
+            f.flush()
+            os.fsync(f.fileno())
+
+    # --- the loop -------------------------------------------------------------
+    def train(self, resume: bool = False, log: Callable[[str], None] = print,
+              max_chunks: int | None = None) -> int:
+        """Train to `config.train_iters`; returns a process exit code.
+
+        SIGINT / SIGTERM finish the current chunk, checkpoint and return 0.
+        A non-finite loss returns 3, keeping the last good checkpoint.
+        """
+        c = self.config
+        if resume:
+            state, it, first_goal = self.load()
+            self.truncate_metrics(it)
+            log(f"resuming {self.run_dir} at iteration {it}")
+        else:
+            self.write_config()
+            state, it, first_goal = self.fresh_state(), 0, np.full(self.seeds, -1, np.int64)
+        stop = {"signal": None}
+
+        def handler(signum, _frame):
+            stop["signal"] = signum
+            log(f"{signal.Signals(signum).name}: finishing the current chunk, then checkpointing")
+
+        old = {s: signal.signal(s, handler) for s in (signal.SIGINT, signal.SIGTERM)}
+        t0, it0, chunks, total_episodes = time.perf_counter(), it, 0, 0
+        try:
+            while it < c.train_iters and stop["signal"] is None:
+                n = min(c.chunk_iters, c.train_iters - it)
+                new_state, metrics = self._chunk(state, jnp.int32(it), n)
+                metrics = jax.device_get(metrics)
+                bad = _first_non_finite(metrics, it)
+                if bad:
+                    log(f"error: non-finite {bad}; stopped, the last good checkpoint "
+                        f"(iteration {it}) is kept in {self.run_dir}")
+                    return 3
+                state = new_state
+                rows, first_goal = _rows(metrics, it, n, c, first_goal,
+                                         time.perf_counter() - t0)
+                it += n
+                chunks += 1
+                total_episodes += sum(r["episodes"] for r in rows)
+                self.append_metrics(rows)
+                self.save(state, it, first_goal)
+                log(_progress(c, rows, it, it0, time.perf_counter() - t0, total_episodes))
+                if max_chunks is not None and chunks >= max_chunks:
+                    break
+        finally:
+            for s, h in old.items():
+                signal.signal(s, h)
+        if stop["signal"] is not None:
+            log(f"stopped at iteration {it}; resume with: hfojax train --resume {self.run_dir}")
+        self.state = state
+        return 0
+
+
+def _same_shape(a, b):
+    if np.shape(a) != np.shape(b):
+        raise ValueError(f"shape {np.shape(b)} where {np.shape(a)} was expected")
+
+
+LOSSES = ("critic_loss", "actor_loss", "q", "explorer_critic_loss", "explorer_actor_loss",
+          "predictor_loss")
+
+
+def _first_non_finite(metrics: dict, start: int) -> str | None:
+    """'critic_loss at iteration N (seed S)' for the first non-finite loss, else None."""
+    finite = np.asarray(metrics["finite"])
+    if finite.all():
+        return None
+    seed, step = np.argwhere(~finite)[np.argmin(np.argwhere(~finite)[:, 1])]
+    names = [k for k in LOSSES if k in metrics and not np.isfinite(metrics[k][seed, step])]
+    return f"{names[0] if names else 'parameter'} at iteration {start + step} (seed {seed})"
+
+
+def _mean(x, mask):
+    return float(np.sum(np.where(mask, x, 0.0)) / max(np.sum(mask), 1))
+
+
+def _rows(metrics, start: int, n: int, c: Config, first_goal, wall: float):
+    rows = []
+    first_goal = first_goal.copy()
+    for s in range(metrics["episodes"].shape[0]):
+        done = metrics["episode_outcome"][s] != 0
+        goals = int(metrics["goals"][s].sum())
+        episodes = int(metrics["episodes"][s].sum())
+        if first_goal[s] < 0 and goals:
+            first_goal[s] = start + int(np.argmax(metrics["goals"][s] > 0))
+        upd = np.asarray(metrics["updated"][s])
+        rows.append({
+            "seed": s, "chunk": (start + n - 1) // c.chunk_iters, "iteration": start + n,
+            "env_steps": (start + n) * c.n_envs, "episodes": episodes, "goals": goals,
+            "goal_rate": round(goals / max(episodes, 1), 5),
+            "outs": int(metrics["outs"][s].sum()), "timeouts": int(metrics["timeouts"][s].sum()),
+            "kicks": int(metrics["kicks"][s].sum()),
+            "mean_return": round(_mean(metrics["episode_return"][s], done), 5),
+            "mean_length": round(_mean(metrics["episode_length"][s], done), 2),
+            "epsilon": round(float(metrics["epsilon"][s, -1]), 5),
+            **{k: round(_mean(metrics[k][s], upd), 6) if k in metrics else ""
+               for k in ("critic_loss", "actor_loss", "q", "explorer_critic_loss",
+                         "predictor_loss")},
+            "intrinsic_mean": round(float(np.mean(metrics["intrinsic_mean"][s])), 5),
+            "replay_size": int(metrics["replay_size"][s, -1]),
+            "replay_mean_return": round(float(metrics["replay_mean_return"][s, -1]), 5),
+            "first_goal_iteration": int(first_goal[s]), "wall_s": round(wall, 1)})
+    return rows, first_goal
+
+
+def _progress(c: Config, rows, it: int, it0: int, wall: float, total_episodes: int) -> str:
+    """episodes done, goal rate of the last chunk, epsilon, episodes per second, ETA."""
+    episodes = sum(r["episodes"] for r in rows)
+    goals = sum(r["goals"] for r in rows)
+    rate = (it - it0) / max(wall, 1e-9)
+    eta = (c.train_iters - it) / max(rate, 1e-9)
+    return (f"[{c.agent}] it {it}/{c.train_iters}  episodes {total_episodes}  "
+            f"goal rate {goals / max(episodes, 1):.3f} (last chunk)  "
+            f"epsilon {np.mean([r['epsilon'] for r in rows]):.3f}  "
+            f"{total_episodes / max(wall, 1e-9):.0f} episodes/s  ETA {_fmt_time(eta)}")
+
+
+def _fmt_time(seconds: float) -> str:
+    seconds = int(seconds)
+    return f"{seconds // 3600}h{seconds % 3600 // 60:02d}m" if seconds >= 3600 else \
+        f"{seconds // 60}m{seconds % 60:02d}s"
+
+
+def evaluate_run(run_dir: str, episodes: int, seed: int = 1234) -> dict:
+    """Greedy test episodes of every seed's exploiter; writes evaluation.json."""
+    config, seeds, base = read_config(run_dir)
+    run = Run(config, run_dir, seeds, base)
+    state, it, first_goal = run.load()
+    per_seed = []
+    for s in range(seeds):
+        actor_params = jax.tree.map(lambda x: x[s], state.exploiter.actor_params)
+        per_seed.append(run.trainer.evaluate(actor_params, jax.random.PRNGKey(seed + s),
+                                             episodes))
+    result = {"iteration": it, "episodes": episodes,
+              "success_rate": [r["success_rate"] for r in per_seed],
+              "steps_to_goal": [r["steps_to_goal"] for r in per_seed],
+              "shares": [r["shares"] for r in per_seed],
+              "first_goal_iteration": [int(g) for g in first_goal]}
+    atomic_write(os.path.join(run_dir, EVALUATION), json.dumps(result, indent=1).encode())
+    return result

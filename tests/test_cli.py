@@ -1,0 +1,109 @@
+"""The `hfojax` command end to end on a tiny config, and its one-line errors."""
+
+import contextlib
+import json
+import os
+
+import pytest
+
+from hfojax import cli
+from hfojax.runner import CHECKPOINT, METRICS
+
+TINY = {"n_envs": 8, "hidden": [16], "predictor_hidden": [16], "batch_size": 16,
+        "replay_capacity": 2000, "frames_per_trial": 30, "untouched_time": 20,
+        "warmup_iters": 40, "updates_per_iter": 1, "train_iters": 80, "chunk_iters": 40}
+
+
+def sets(values):
+    out = []
+    for k, v in values.items():
+        out += ["--set", f"{k}={json.dumps(v)}"]
+    return out
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory):
+    out = str(tmp_path_factory.mktemp("run") / "ce")
+    assert cli.main(["train", "--agent", "ce-rmr", "--seeds", "2", "--out", out, *sets(TINY)]) == 0
+    return out
+
+
+def test_train_writes_run_directory(trained, capsys):
+    for name in ("config.json", METRICS, CHECKPOINT):
+        assert os.path.exists(os.path.join(trained, name))
+    with open(os.path.join(trained, METRICS)) as f:
+        rows = f.read().splitlines()
+    assert len(rows) == 1 + 2 * 2  # header + 2 chunks x 2 seeds
+
+
+def test_resume_continues_to_the_same_numbers(trained, tmp_path):
+    # An uninterrupted run of 120 iterations equals 80 + resume to 120.
+    longer = {**TINY, "train_iters": 120}
+    full = str(tmp_path / "full")
+    assert cli.main(["train", "--agent", "ce-rmr", "--seeds", "2", "--out", full,
+                     *sets(longer)]) == 0
+    cfg_path = os.path.join(trained, "config.json")
+    meta = json.load(open(cfg_path))
+    meta["config"]["train_iters"] = 120
+    json.dump(meta, open(cfg_path, "w"))
+    assert cli.main(["train", "--resume", trained]) == 0
+    a = open(os.path.join(full, METRICS)).read().splitlines()
+    b = open(os.path.join(trained, METRICS)).read().splitlines()
+    strip = lambda rows: [",".join(r.split(",")[:-1]) for r in rows]  # drop wall_s
+    assert strip(a) == strip(b)
+
+
+def test_resume_refuses_a_changed_config(trained, capsys):
+    assert cli.main(["train", "--resume", trained, "--set", "batch_size=32"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "batch_size: 16 -> 32" in err and len(err.splitlines()) == 1
+
+
+def test_evaluate_and_render(trained, tmp_path, capsys):
+    assert cli.main(["evaluate", trained, "--episodes", "10"]) == 0
+    result = json.load(open(os.path.join(trained, "evaluation.json")))
+    assert len(result["success_rate"]) == 2
+    gif = str(tmp_path / "agent.gif")
+    assert cli.main(["render", trained, "--episodes", "1", "--out", gif]) == 0
+    assert os.path.getsize(gif) > 1000
+
+
+def test_reproduce_one_round(tmp_path):
+    out = str(tmp_path / "repro")
+    tiny = {**TINY, "train_iters": 40}
+    assert cli.main(["reproduce", "--out", out, "--rounds", "1", "--episodes", "10",
+                     *sets(tiny)]) == 0
+    table = json.load(open(os.path.join(out, "table1.json")))
+    assert set(table["agents"]) == {"ddpg", "ce", "ce-rmr", "ddpg-shaped"}
+    assert table["agents"]["ce-rmr"]["paper_mean"] == pytest.approx(0.978)
+    for name in ("table1.md", "fig4_reward.png", "fig5_curiosity.png", "success_rate.png"):
+        assert os.path.getsize(os.path.join(out, name)) > 0
+
+
+@pytest.mark.parametrize("argv, needle", [
+    (["train", "--agent", "nope", "--out", "x"], "invalid choice"),
+    (["evaluate", "/nonexistent/run"], "no run directory"),
+    (["train", "--out", "x", "--set", "gamma=2"], "Config.gamma"),
+    (["train", "--out", "x", "--set", "no_such_field=1"], "unknown config field"),
+])
+def test_bad_input_is_one_line_and_non_zero(argv, needle, capsys):
+    argparse_error = "invalid choice" in needle or "unknown config" in needle
+    with pytest.raises(SystemExit) if argparse_error else contextlib.nullcontext():
+        code = cli.main(argv)
+        assert code != 0
+    err = capsys.readouterr().err.strip().splitlines()
+    assert needle in err[-1]
+    assert not any("Traceback" in line for line in err)
+
+
+def test_corrupt_checkpoint_is_reported(trained, tmp_path, capsys):
+    broken = tmp_path / "broken"
+    broken.mkdir()
+    for name in ("config.json", METRICS):
+        (broken / name).write_bytes(open(os.path.join(trained, name), "rb").read())
+    blob = open(os.path.join(trained, CHECKPOINT), "rb").read()
+    (broken / CHECKPOINT).write_bytes(blob[: len(blob) // 2])
+    assert cli.main(["evaluate", str(broken)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "corrupt or truncated" in err and len(err.splitlines()) == 1
+
