@@ -84,7 +84,7 @@ def cmd_train(args) -> int:
             if diff:
                 raise CliError(f"--resume {args.resume}: the config differs from the run's "
                                f"({'; '.join(diff)})")
-        return Run(config, args.resume, seeds, seed).train(resume=True)
+        return Run(config, args.resume, seeds, seed, args.devices).train(resume=True)
     if not args.out:
         raise CliError("train needs --out DIR (or --resume DIR)")
     args.agent, args.preset = args.agent or "ce-rmr", args.preset or "quick"
@@ -92,7 +92,7 @@ def cmd_train(args) -> int:
     if os.path.exists(os.path.join(args.out, "checkpoint.msgpack")):
         raise CliError(f"{args.out} already holds a run; use --resume {args.out} or another --out")
     print(f"training {args.seeds} seed(s) of {config.agent} ({config.preset}) into {args.out}")
-    return Run(config, args.out, args.seeds, args.seed).train()
+    return Run(config, args.out, args.seeds, args.seed, args.devices).train()
 
 
 def cmd_evaluate(args) -> int:
@@ -109,7 +109,7 @@ def cmd_reproduce(args) -> int:
 
     overrides = dict(args.set or [])
     reproduce(args.preset, args.out, rounds=args.rounds, episodes=args.episodes,
-              agents=args.agents, overrides=overrides)
+              agents=args.agents, overrides=overrides, devices=args.devices)
     return 0
 
 
@@ -159,6 +159,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0, help="base random seed")
     p.add_argument("--out", metavar="DIR")
     p.add_argument("--resume", metavar="DIR", help="continue a run from its last checkpoint")
+    p.add_argument("--devices", default=1, metavar="all|N",
+                   help="shard the seeds (or, for one seed, the environments) over devices")
     p.set_defaults(func=cmd_train)
 
     p = sub.add_parser("evaluate", help="greedy test episodes of a run's exploiters")
@@ -174,6 +176,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--agents", nargs="+", choices=sorted(AGENTS),
                    default=["ddpg", "ce", "ce-rmr", "ddpg-shaped"])
     p.add_argument("--set", action="append", type=_override, metavar="FIELD=VALUE")
+    p.add_argument("--devices", default=1, metavar="all|N", help="shard the rounds over devices")
     p.set_defaults(func=cmd_reproduce)
 
     p = sub.add_parser("render", help="a GIF of a trained exploiter playing")

@@ -52,7 +52,7 @@ def _series(rows_by_seed, column):
 
 def reproduce(preset: str, out: str, rounds: int = 5, episodes: int = 1000,
               agents=("ddpg", "ce", "ce-rmr", "ddpg-shaped"), overrides=None,
-              log=print) -> dict:
+              log=print, devices=1) -> dict:
     os.makedirs(out, exist_ok=True)
     overrides = overrides or {}
     results = {}
@@ -62,7 +62,7 @@ def reproduce(preset: str, out: str, rounds: int = 5, episodes: int = 1000,
         run_dir = os.path.join(out, agent)
         log(f"== {LABELS[agent]}: {rounds} rounds, {config.train_iters} iterations x "
             f"{config.n_envs} episodes in parallel")
-        run = Run(config, run_dir, rounds, seed=0)
+        run = Run(config, run_dir, rounds, seed=0, devices=devices)
         resume = os.path.exists(os.path.join(run_dir, "checkpoint.msgpack"))
         code = run.train(resume=resume)
         if code != 0:

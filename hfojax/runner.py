@@ -29,7 +29,7 @@ import jax.numpy as jnp
 import numpy as np
 from flax import serialization
 
-from hfojax import __version__
+from hfojax import __version__, sharding
 from hfojax.config import Config, from_dict
 from hfojax.train import Trainer
 
@@ -87,8 +87,9 @@ def config_diff(a: Config, b: Config) -> list[str]:
 class Run:
     """Chunked training of `seeds` independent seeds of one config, in one vmapped program."""
 
-    def __init__(self, config: Config, run_dir: str, seeds: int, seed: int = 0):
+    def __init__(self, config: Config, run_dir: str, seeds: int, seed: int = 0, devices=1):
         self.config, self.run_dir, self.seeds, self.seed = config, run_dir, seeds, seed
+        self.mesh = sharding.make_mesh(devices) if str(devices) != "1" else None
         self.trainer = Trainer(config)
         self._chunk = jax.jit(jax.vmap(self.trainer.run, in_axes=(0, None, None)),
                               static_argnums=2, donate_argnums=0)
@@ -98,7 +99,15 @@ class Run:
         return jax.random.split(jax.random.PRNGKey(self.seed), self.seeds)
 
     def fresh_state(self):
-        return jax.jit(jax.vmap(self.trainer.init))(self.keys())
+        return self.place(jax.jit(jax.vmap(self.trainer.init))(self.keys()))
+
+    def place(self, state):
+        """Shard the state over the devices: by seed, or by environment for one seed."""
+        if self.mesh is None:
+            return state
+        if self.seeds == 1:
+            return sharding.shard_envs(state, self.mesh, self.config.n_envs)
+        return sharding.shard_seeds(state, self.mesh)
 
     def write_config(self) -> None:
         os.makedirs(self.run_dir, exist_ok=True)
@@ -116,7 +125,8 @@ class Run:
         path = os.path.join(self.run_dir, CHECKPOINT)
         if not os.path.exists(path):
             raise RunError(f"{self.run_dir!r} has no checkpoint yet ({CHECKPOINT})")
-        target = {"state": jax.eval_shape(lambda: self.fresh_state()), "iteration": np.int64(0),
+        target = {"state": jax.eval_shape(jax.vmap(self.trainer.init), self.keys()),
+                  "iteration": np.int64(0),
                   "first_goal": np.zeros(self.seeds, np.int64)}
         target = jax.tree.map(lambda s: np.zeros(s.shape, s.dtype)
                               if isinstance(s, jax.ShapeDtypeStruct) else s, target)
@@ -127,7 +137,7 @@ class Run:
         except Exception as exc:  # msgpack / structure errors all mean "corrupt"
             raise RunError(f"{path} is corrupt or truncated ({type(exc).__name__}: "
                            f"{str(exc)[:120]})") from None
-        state = jax.tree.map(jnp.asarray, restored["state"])
+        state = self.place(jax.tree.map(jnp.asarray, restored["state"]))
         return state, int(restored["iteration"]), np.asarray(restored["first_goal"])
 
     def truncate_metrics(self, iteration: int) -> None:
