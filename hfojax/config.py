@@ -116,7 +116,7 @@ PRESETS: dict[str, dict[str, Any]] = {
         n_envs=128, normalized_actions=True, hidden=(128, 128), predictor_hidden=(128, 128), init_std=0.0,
         lr_actor=1e-4, lr_critic=1e-3, tau=5e-3, batch_size=128, replay_capacity=200_000,
         updates_per_iter=2, warmup_iters=600, epsilon_schedule="paper", epsilon_factor=0.995,
-        explorer_random_rate=1e-4, train_iters=16_000, chunk_iters=1_000, eval_episodes=1000),
+        explorer_random_rate=1e-4, train_iters=10_000, chunk_iters=1_000, eval_episodes=1000),
 }
 
 def _check(cfg: Config) -> Config:
