@@ -63,8 +63,9 @@ def _config_from(args):
         if unknown:
             raise CliError(f"--config {args.config}: unknown field(s) {', '.join(unknown)}")
         overrides = {**file_values, **overrides}
-    overrides.pop("preset", None)
-    overrides.pop("agent", None)
+    for name in ("preset", "agent"):
+        if name in overrides:
+            raise CliError(f"{name} is chosen with --{name}, not with --set or --config")
     return make_config(args.preset, args.agent, **overrides)
 
 
@@ -89,7 +90,8 @@ def cmd_train(args) -> int:
         raise CliError("train needs --out DIR (or --resume DIR)")
     args.agent, args.preset = args.agent or "ce-rmr", args.preset or "quick"
     config = _config_from(args)
-    if os.path.exists(os.path.join(args.out, "checkpoint.msgpack")):
+    if any(os.path.exists(os.path.join(args.out, f))
+           for f in ("checkpoint.msgpack", "config.json", "metrics.csv")):
         raise CliError(f"{args.out} already holds a run; use --resume {args.out} or another --out")
     print(f"training {args.seeds} seed(s) of {config.agent} ({config.preset}) into {args.out}")
     return Run(config, args.out, args.seeds, args.seed, args.devices).train()
@@ -142,9 +144,16 @@ def cmd_render(args) -> int:
     return 0
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse with one-line errors (no usage block); `--help` is unchanged."""
+
+    def error(self, message):
+        self.exit(2, f"{self.prog}: error: {message}\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="hfojax", description=__doc__.split("\n\n")[0])
-    sub = parser.add_subparsers(dest="command", required=True)
+    parser = _Parser(prog="hfojax", description=__doc__.split("\n\n")[0])
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
 
     def config_args(p, defaults: bool):
         p.add_argument("--agent", choices=sorted(AGENTS), default="ce-rmr" if defaults else None)
@@ -194,7 +203,7 @@ def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return args.func(args)
-    except (CliError, RunError, ValueError) as exc:
+    except (CliError, RunError, ValueError, OSError) as exc:
         print(f"hfojax {args.command}: error: {exc}", file=sys.stderr)
         return 2
 

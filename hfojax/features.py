@@ -52,9 +52,15 @@ def proximity(dist, params: EnvParams):
 
 
 def _unit(v):
-    """v / |v|, and (1, 0) for the zero vector (whose angle is 0)."""
-    length = physics.norm(v)[..., None]
-    return jnp.where(length > 0.0, v / jnp.where(length > 0.0, length, 1.0),
+    """v / |v|, and (1, 0) for the zero vector (whose angle is 0).
+
+    v is first scaled by its largest component, so tiny vectors (whose squares
+    XLA's CPU flushes to zero) still give a unit vector.
+    """
+    scale = jnp.max(jnp.abs(v), axis=-1, keepdims=True)
+    w = v / jnp.where(scale > 0.0, scale, 1.0)
+    length = physics.norm(w)[..., None]
+    return jnp.where(scale > 0.0, w / jnp.where(length > 0.0, length, 1.0),
                      jnp.asarray([1.0, 0.0], jnp.float32))
 
 
@@ -107,4 +113,4 @@ def features(world: physics.World, collided_ball, collided_post, last_sent, para
         _unit(world.ball_vel)[::-1],                               # 56-57
         _flag(last_sent)[None],                                    # 58
     ]).astype(jnp.float32)
-    return out
+    return jnp.clip(out, -1.0, 1.0)  # sin / cos may round one float32 step past 1

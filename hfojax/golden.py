@@ -196,10 +196,17 @@ def load(path: str) -> tuple[dict, list[dict]]:
     if not lines or not isinstance(lines[0], dict) or lines[0].get("type") != "header" \
             or "server_param" not in lines[0]:
         raise GoldenFormatError(f"{path}: the first line is not a golden header with server_param")
+    if not isinstance(lines[0]["server_param"], dict):
+        raise GoldenFormatError(f"{path}: server_param is not an object")
     episodes = lines[1:]
+    if not episodes:
+        raise GoldenFormatError(f"{path}: no episodes after the header")
     for ep in episodes:
         if not isinstance(ep, dict) or not {"commands", "states", "category"} <= set(ep):
             raise GoldenFormatError(f"{path}: an episode line lacks commands/states/category")
+        if not all(isinstance(st, dict) and isinstance(st.get("player"), dict)
+                   and isinstance(st.get("ball"), dict) for st in ep["states"]):
+            raise GoldenFormatError(f"{path}: episode {ep.get('id')}: a state lacks player/ball")
         if len(ep["states"]) != len(ep["commands"]) + 1:
             raise GoldenFormatError(f"{path}: episode {ep.get('id')} needs len(states) = "
                                     "len(commands) + 1")
@@ -209,7 +216,10 @@ def load(path: str) -> tuple[dict, list[dict]]:
 def replay_file(path: str) -> dict[str, CategoryResult]:
     """Replay every episode of a golden file; results by category."""
     header, episodes = load(path)
-    params = from_server_param(header["server_param"])
+    try:
+        params = from_server_param(header["server_param"])
+    except ValueError as exc:
+        raise GoldenFormatError(f"{path}: server_param: {exc}") from None
     results: dict[str, CategoryResult] = {}
     for episode in episodes:
         r = replay_episode(episode, params)
@@ -243,7 +253,7 @@ def main(argv=None) -> int:
     for path in args.files:
         try:
             results = replay_file(path)
-        except GoldenFormatError as exc:
+        except (GoldenFormatError, KeyError, TypeError) as exc:
             print(f"error: {exc}", file=sys.stderr)
             return 2
         print(format_table(path, results))

@@ -224,7 +224,7 @@ def _collide_posts(pos, vel, radius, params: EnvParams):
         s = (-b - jnp.sqrt(jnp.maximum(disc, 0.0))) / (2.0 * safe_a)
         hit = (~hit_any) & (a > 0.0) & (disc > 0.0) & (s >= 0.0) & (s <= 1.0) & (cc > 0.0)
         contact = pos + s * vel
-        n = (contact - c) / reach
+        n = (contact - c) / jnp.maximum(norm(contact - c), 1e-12)
         reflected = vel - 2.0 * jnp.sum(vel * n) * n
         new_pos = jnp.where(hit, contact + (1.0 - s) * reflected, new_pos)
         vel = jnp.where(hit, reflected, vel)
@@ -321,6 +321,7 @@ def cycle(u, world: World, command: Command, params: EnvParams):
         rand=params.ball_rand, decay=params.ball_decay, radius=params.ball_size, params=params)
     world = world.replace(player_pos=p_pos, player_vel=p_vel, ball_pos=b_pos, ball_vel=b_vel)
     world, collided = collide(world, params)
+    world = world.replace(player_pos=jnp.clip(world.player_pos, -limit, limit))
     world = update_stamina(world, params)
     world = world.replace(frozen=jnp.maximum(world.frozen - 1, 0).astype(jnp.int32))
     accepted = is_dash | is_turn | (is_kick & in_reach) | is_tackle

@@ -70,6 +70,8 @@ def read_config(run_dir: str) -> tuple[Config, int, int]:
         raise RunError(f"{run_dir!r} is not a run directory (no {CONFIG})") from None
     except json.JSONDecodeError as exc:
         raise RunError(f"{path} is not valid JSON ({exc})") from None
+    if not isinstance(meta, dict):
+        raise RunError(f"{path} is not a run's config (expected a JSON object)")
     if meta.get("format_version") != FORMAT_VERSION:
         raise RunError(f"{path} is from another hfojax version (format "
                        f"{meta.get('format_version')!r}, this one reads {FORMAT_VERSION})")
@@ -146,7 +148,7 @@ class Run:
         if not os.path.exists(path):
             return
         with open(path) as f:
-            rows = [r for r in csv.DictReader(f) if int(r["iteration"]) <= iteration]
+            rows = [r for r in csv.DictReader(f) if _complete(r) and int(r["iteration"]) <= iteration]
         out = io.StringIO()
         writer = csv.DictWriter(out, METRIC_COLUMNS)
         writer.writeheader()
@@ -218,6 +220,15 @@ class Run:
         return 0
 
 
+def _complete(row: dict) -> bool:
+    """A metrics row written whole (a kill can tear the last one)."""
+    try:
+        return all(row.get(k) not in (None, "") for k in ("seed", "iteration", "wall_s")) and \
+            int(row["iteration"]) >= 0 and float(row["wall_s"]) >= 0
+    except ValueError:
+        return False
+
+
 def _same_shape(a, b):
     if np.shape(a) != np.shape(b):
         raise ValueError(f"shape {np.shape(b)} where {np.shape(a)} was expected")
@@ -234,7 +245,7 @@ def _first_non_finite(metrics: dict, start: int) -> str | None:
         return None
     seed, step = np.argwhere(~finite)[np.argmin(np.argwhere(~finite)[:, 1])]
     names = [k for k in LOSSES if k in metrics and not np.isfinite(metrics[k][seed, step])]
-    return f"{names[0] if names else 'parameter'} at iteration {start + step} (seed {seed})"
+    return f"{names[0] if names else 'parameter'} at iteration {start + step + 1} (seed {seed})"
 
 
 def _mean(x, mask):

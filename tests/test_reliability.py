@@ -1,0 +1,525 @@
+"""Reliability of runs: interruption and resume, a killed run, numerical health,
+determinism, and one-line errors for bad input (nothing written).
+
+The two subprocess tests (SIGINT, SIGKILL) compile and train three times over
+and are marked `slow` (`pytest -m slow tests/test_reliability.py`).
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import re
+import signal
+import subprocess
+import sys
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from hfojax import cli, ddpg, golden
+from hfojax import train as train_lib
+from hfojax.config import make_config
+from hfojax.runner import (CHECKPOINT, CONFIG, LOSSES, METRIC_COLUMNS, METRICS, Run,
+                           read_config)
+
+TINY = {"n_envs": 8, "hidden": [16], "predictor_hidden": [16], "batch_size": 16,
+        "replay_capacity": 2000, "frames_per_trial": 30, "untouched_time": 20,
+        "warmup_iters": 40, "updates_per_iter": 1, "train_iters": 80, "chunk_iters": 40}
+LONG = {**TINY, "train_iters": 400, "chunk_iters": 40}
+CHUNK = TINY["chunk_iters"]
+ENV = {**os.environ, "JAX_PLATFORMS": "cpu"}
+
+
+def sets(values):
+    out = []
+    for k, v in values.items():
+        out += ["--set", f"{k}={json.dumps(v)}"]
+    return out
+
+
+def tiny_config(agent="ddpg", **over):
+    return make_config("quick", agent, **{**TINY, **over})
+
+
+def read_rows(run_dir, drop=("wall_s",)):
+    with open(os.path.join(run_dir, METRICS)) as f:
+        return [{k: v for k, v in r.items() if k not in drop} for r in csv.DictReader(f)]
+
+
+def checkpoint_iteration(run_dir) -> int:
+    config, seeds, seed = read_config(run_dir)
+    return Run(config, run_dir, seeds, seed).load()[1]
+
+
+def wait_for(predicate, timeout, proc=None, what=""):
+    t0 = time.monotonic()
+    while not predicate():
+        if proc is not None and proc.poll() is not None:
+            out, err = proc.communicate()
+            pytest.fail(f"the run ended (rc {proc.returncode}) before {what}:\n{out}\n{err}")
+        if time.monotonic() - t0 > timeout:
+            pytest.fail(f"timed out after {timeout} s waiting for {what}")
+        time.sleep(0.05)
+
+
+def n_rows(run_dir) -> int:
+    path = os.path.join(run_dir, METRICS)
+    if not os.path.exists(path):
+        return 0
+    with open(path) as f:
+        return max(sum(1 for _ in f) - 1, 0)
+
+
+def train_cmd(out, values=LONG, seeds=2):
+    return [sys.executable, "-m", "hfojax", "train", "--agent", "ce-rmr", "--seeds", str(seeds),
+            "--out", out, *sets(values)]
+
+
+# --- interruption (slow) -----------------------------------------------------------
+
+@pytest.fixture(scope="module")
+def reference_run(tmp_path_factory):
+    """An uninterrupted run of the LONG config (2 seeds), in-process."""
+    out = str(tmp_path_factory.mktemp("reference") / "run")
+    assert cli.main(["train", "--agent", "ce-rmr", "--seeds", "2", "--out", out,
+                     *sets(LONG)]) == 0
+    return out
+
+
+@pytest.mark.slow
+def test_sigint_checkpoints_and_resume_equals_uninterrupted(reference_run, tmp_path):
+    out = str(tmp_path / "run")
+    proc = subprocess.Popen(train_cmd(out), stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True, env=ENV)
+    try:
+        wait_for(lambda: n_rows(out) >= 2, 300, proc, "the first chunk's metrics")
+        proc.send_signal(signal.SIGINT)
+        stdout, stderr = proc.communicate(timeout=300)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 0, stderr
+    assert f"resume with: hfojax train --resume {out}" in stdout, stdout
+    assert "Traceback" not in stderr
+    stopped = checkpoint_iteration(out)  # a loadable checkpoint
+    assert CHUNK <= stopped < LONG["train_iters"] and stopped % CHUNK == 0
+    assert max(int(r["iteration"]) for r in read_rows(out)) == stopped
+    done = subprocess.run([sys.executable, "-m", "hfojax", "train", "--resume", out],
+                          capture_output=True, text=True, env=ENV, timeout=600)
+    assert done.returncode == 0, done.stderr
+    assert f"resuming {out} at iteration {stopped}" in done.stdout
+    assert checkpoint_iteration(out) == LONG["train_iters"]
+    assert read_rows(out) == read_rows(reference_run)
+
+
+@pytest.mark.slow
+def test_sigkill_leaves_a_loadable_checkpoint(reference_run, tmp_path, capsys):
+    out = str(tmp_path / "run")
+    proc = subprocess.Popen(train_cmd(out), stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL, env=ENV)
+    try:
+        wait_for(lambda: os.path.exists(os.path.join(out, CHECKPOINT)) and n_rows(out) >= 4,
+                 300, proc, "two chunks and a checkpoint")
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == -signal.SIGKILL
+    kept = checkpoint_iteration(out)
+    assert kept >= CHUNK and kept % CHUNK == 0
+    # evaluate works on what the kill left
+    assert cli.main(["evaluate", out, "--episodes", "4"]) == 0
+    capsys.readouterr()
+    assert json.load(open(os.path.join(out, "evaluation.json")))["iteration"] == kept
+    # at most one chunk of rows beyond the checkpoint (killed between metrics and save);
+    # simulate that window for sure: a row of the next chunk without its checkpoint
+    rows = read_rows(out, drop=())
+    assert max(int(r["iteration"]) for r in rows) <= kept + CHUNK
+    with open(os.path.join(out, METRICS), "a", newline="") as f:
+        csv.DictWriter(f, METRIC_COLUMNS).writerow({**rows[-1], "iteration": kept + CHUNK})
+    # resume one chunk: the rows after the checkpoint are dropped, then the run goes on
+    config, seeds, seed = read_config(out)
+    logs = []
+    assert Run(config, out, seeds, seed).train(resume=True, max_chunks=1, log=logs.append) == 0
+    now = checkpoint_iteration(out)
+    assert now == kept + CHUNK
+    rows = read_rows(out)
+    for s in range(seeds):
+        its = [int(r["iteration"]) for r in rows if int(r["seed"]) == s]
+        assert its == list(range(CHUNK, now + 1, CHUNK)), its
+    assert rows == [r for r in read_rows(reference_run) if int(r["iteration"]) <= now]
+
+
+# --- numerical health ------------------------------------------------------------------
+
+NON_FINITE = re.compile(r"error: non-finite (\w+) at iteration (\d+) \(seed (\d+)\); stopped, "
+                        r"the last good checkpoint \(iteration (\d+)\) is kept")
+
+
+def _finite_tree(tree) -> bool:
+    return all(bool(jnp.all(jnp.isfinite(x))) for x in jax.tree.leaves(tree)
+               if jnp.issubdtype(jnp.asarray(x).dtype, jnp.floating))
+
+
+def _stopped_run(run_dir, config):
+    logs = []
+    code = Run(config, run_dir, 1).train(log=logs.append)
+    errors = [line for line in logs if line.startswith("error:")]
+    return code, logs, errors
+
+
+def test_injected_nan_stops_with_3_and_keeps_the_last_good_checkpoint(tmp_path, monkeypatch):
+    """critic_loss NaN from the 51st update on (the 91st iteration, counted as the
+    checkpoint counts completed iterations, inside the chunk (80, 120]): exit code 3, the
+    message names it, checkpoint and metrics stop at 80."""
+    original = ddpg.update
+    bad_step = 50
+
+    def poisoned(state, batch, reward, mc_return, lo, hi, **kw):
+        new, metrics = original(state, batch, reward, mc_return, lo, hi, **kw)
+        poison = state.step >= bad_step
+        metrics = {**metrics, "critic_loss": jnp.where(poison, jnp.nan, metrics["critic_loss"])}
+        metrics["finite"] = metrics["finite"] & ~poison
+        return new, metrics
+
+    monkeypatch.setattr(ddpg, "update", poisoned)
+    config = tiny_config("ddpg", train_iters=160)
+    run_dir = str(tmp_path / "run")
+    code, logs, errors = _stopped_run(run_dir, config)
+    assert code == 3
+    assert len(errors) == 1, logs
+    m = NON_FINITE.match(errors[0])
+    assert m, errors[0]
+    quantity, bad_it, seed, kept_it = m.group(1), int(m.group(2)), int(m.group(3)), int(m.group(4))
+    learn_start = Run(config, run_dir, 1).trainer.learn_start
+    assert (quantity, bad_it, seed, kept_it) == ("critic_loss", learn_start + bad_step + 1, 0,
+                                                 80)
+    state, it, _ = Run(config, run_dir, 1).load()
+    assert it == kept_it < bad_it
+    assert _finite_tree(state.exploiter)
+    assert max(int(r["iteration"]) for r in read_rows(run_dir)) == kept_it
+
+
+@pytest.fixture(scope="module")
+def diverged_run(tmp_path_factory):
+    """A real divergence: lr_critic = 1e30 blows the critic up at the first update."""
+    config = tiny_config("ddpg", lr_critic=1e30, train_iters=120)
+    run_dir = str(tmp_path_factory.mktemp("diverged") / "run")
+    code, logs, errors = _stopped_run(run_dir, config)
+    return config, run_dir, code, logs, errors
+
+
+def test_real_divergence_is_caught(diverged_run):
+    config, run_dir, code, logs, errors = diverged_run
+    assert code == 3
+    assert len(errors) == 1, logs
+    m = NON_FINITE.match(errors[0])
+    assert m, errors[0]
+    quantity, bad_it, kept_it = m.group(1), int(m.group(2)), int(m.group(4))
+    assert quantity in LOSSES
+    learn_start = Run(config, run_dir, 1).trainer.learn_start
+    assert bad_it >= learn_start
+    state, it, _ = Run(config, run_dir, 1).load()
+    assert it == kept_it and it <= bad_it  # the checkpoint holds no bad iteration
+    assert _finite_tree(state.exploiter)
+    rows = read_rows(run_dir)
+    assert rows and max(int(r["iteration"]) for r in rows) == kept_it
+    for r in rows:
+        assert all(np.isfinite(float(r[k])) for k in ("critic_loss", "actor_loss", "q"))
+
+
+def test_reported_bad_iteration_is_after_the_checkpoint(diverged_run):
+    _, _, code, _, errors = diverged_run
+    m = NON_FINITE.match(errors[0])
+    assert int(m.group(4)) < int(m.group(2))
+
+
+# --- determinism ---------------------------------------------------------------------
+
+def test_same_key_same_metrics_different_key_different():
+    config = tiny_config("ce-rmr")
+    train = jax.jit(train_lib.make_train(config))
+    get = lambda key: jax.device_get(train(jax.random.PRNGKey(key)))  # noqa: E731
+    (s1, m1), (s2, m2), (_, m3) = get(0), get(0), get(1)
+    assert set(m1) == set(m2)
+    for name in m1:
+        np.testing.assert_array_equal(m1[name], m2[name], err_msg=name)
+    for a, b in zip(jax.tree.leaves(s1), jax.tree.leaves(s2)):
+        np.testing.assert_array_equal(a, b)
+    differ = [k for k in m1 if not np.array_equal(m1[k], m3[k])]
+    assert {"critic_loss", "actor_loss", "intrinsic_mean", "predictor_loss"} <= set(differ), \
+        differ
+
+
+# --- bad input: one line, non-zero, nothing written -------------------------------------
+
+def one_line_error(capsys, needle):
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1, err
+    assert needle in err[0], err
+    assert "Traceback" not in err[0]
+    return err[0]
+
+
+@pytest.fixture
+def no_training(monkeypatch):
+    """Run.train replaced by a recorder, so a CLI that wrongly accepts input trains nothing."""
+    calls = []
+    monkeypatch.setattr(Run, "train", lambda self, **kw: calls.append(self.config) or 0)
+    return calls
+
+
+@pytest.mark.parametrize("values, needle", [
+    ({"no_such_field": 1}, "no_such_field"),
+    ({"batch_size": "a"}, "batch_size"),
+    ({"gamma": 2}, "gamma"),
+    ({"hidden": "abc"}, "hidden"),
+    ({"lr_critic": float("nan")}, "lr_critic"),
+])
+def test_bad_config_file_is_one_line_and_writes_nothing(values, needle, tmp_path, capsys,
+                                                       no_training):
+    cfg = tmp_path / "cfg.json"
+    cfg.write_text(json.dumps(values))
+    out = tmp_path / "out"
+    assert cli.main(["train", "--config", str(cfg), "--out", str(out)]) == 2
+    one_line_error(capsys, needle)
+    assert not out.exists() and not no_training
+
+
+def test_bad_set_value_is_one_line(tmp_path, capsys, no_training):
+    out = tmp_path / "out"
+    assert cli.main(["train", "--out", str(out), "--set", "batch_size=a"]) == 2
+    one_line_error(capsys, "Config.batch_size")
+    assert not out.exists() and not no_training
+
+
+def test_unknown_preset_flag_names_it(tmp_path, capsys, no_training):
+    out = tmp_path / "out"
+    with pytest.raises(SystemExit) as exc:
+        cli.main(["train", "--preset", "nope", "--out", str(out)])
+    assert exc.value.code == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert "--preset" in err[-1] and "nope" in err[-1]
+    assert not any("Traceback" in line for line in err)
+    assert not out.exists() and not no_training
+
+
+def test_unknown_preset_flag_is_one_line(tmp_path, capsys):
+    with pytest.raises(SystemExit):
+        cli.main(["train", "--preset", "nope", "--out", str(tmp_path / "out")])
+    one_line_error(capsys, "nope")
+
+
+@pytest.mark.parametrize("how", ["config", "set"])
+@pytest.mark.parametrize("field, value", [("preset", "nope"), ("agent", "ddpg")])
+def test_preset_and_agent_in_config_are_not_ignored(how, field, value, tmp_path, capsys,
+                                                    no_training):
+    out = tmp_path / "out"
+    if how == "config":
+        cfg = tmp_path / "cfg.json"
+        cfg.write_text(json.dumps({field: value}))
+        argv = ["train", "--config", str(cfg), "--out", str(out)]
+    else:
+        argv = ["train", "--out", str(out), "--set", f"{field}={json.dumps(value)}"]
+    code = cli.main(argv)
+    trained = [getattr(c, field) for c in no_training]
+    # either an error naming the field, or the value is honoured
+    assert (code == 2 and field in capsys.readouterr().err) or trained == [value], (code, trained)
+
+
+@pytest.fixture(scope="module")
+def saved_run(tmp_path_factory):
+    """A run directory with a real checkpoint (of a fresh state: no training needed)."""
+    run_dir = str(tmp_path_factory.mktemp("saved") / "run")
+    run = Run(tiny_config("ddpg"), run_dir, 1)
+    run.write_config()
+    run.append_metrics([{**{k: 0 for k in METRIC_COLUMNS}, "iteration": 40}])
+    run.save(run.fresh_state(), 40, np.full(1, -1, np.int64))
+    return run_dir
+
+
+def snapshot(run_dir):
+    return {name: (open(os.path.join(run_dir, name), "rb").read(),
+                   os.stat(os.path.join(run_dir, name)).st_mtime_ns)
+            for name in sorted(os.listdir(run_dir))}
+
+
+def copy_run(src, dst, names=(CONFIG, METRICS, CHECKPOINT)):
+    os.makedirs(dst)
+    for name in names:
+        with open(os.path.join(src, name), "rb") as f, open(os.path.join(dst, name), "wb") as g:
+            g.write(f.read())
+    return dst
+
+
+def test_saved_run_resumes_from_its_checkpoint(saved_run):
+    assert checkpoint_iteration(saved_run) == 40
+
+
+def test_resume_refuses_a_foreign_format_version(saved_run, tmp_path, capsys, no_training):
+    run_dir = copy_run(saved_run, str(tmp_path / "run"))
+    path = os.path.join(run_dir, CONFIG)
+    meta = json.load(open(path))
+    meta["format_version"] = 99
+    json.dump(meta, open(path, "w"))
+    before = snapshot(run_dir)
+    assert cli.main(["train", "--resume", run_dir]) == 2
+    line = one_line_error(capsys, "version")
+    assert "99" in line
+    assert snapshot(run_dir) == before and not no_training
+
+
+@pytest.mark.parametrize("damage", ["half", "first bytes", "empty", "garbage", "appended"])
+@pytest.mark.parametrize("command", ["train", "evaluate"])
+def test_damaged_checkpoint_is_corrupt_or_truncated(damage, command, saved_run, tmp_path,
+                                                    capsys):
+    run_dir = copy_run(saved_run, str(tmp_path / "run"))
+    path = os.path.join(run_dir, CHECKPOINT)
+    blob = open(path, "rb").read()
+    new = {"half": blob[: len(blob) // 2], "first bytes": blob[:10], "empty": b"",
+           "garbage": bytes(range(256)) * 4, "appended": blob + b"\x00" * 7}[damage]
+    open(path, "wb").write(new)
+    before = snapshot(run_dir)
+    argv = ["train", "--resume", run_dir] if command == "train" else ["evaluate", run_dir]
+    assert cli.main(argv) == 2
+    one_line_error(capsys, "corrupt or truncated")
+    assert snapshot(run_dir) == before
+
+
+@pytest.mark.parametrize("command", ["train", "evaluate"])
+def test_config_json_not_an_object_is_one_line(command, saved_run, tmp_path, capsys):
+    run_dir = copy_run(saved_run, str(tmp_path / "run"))
+    open(os.path.join(run_dir, CONFIG), "w").write("[1, 2]")
+    argv = ["train", "--resume", run_dir] if command == "train" else ["evaluate", run_dir]
+    assert cli.main(argv) == 2
+    one_line_error(capsys, CONFIG)
+
+
+@pytest.mark.parametrize("text, needle", [("{not json", "not valid JSON"),
+                                          ('{"format_version": 1}', "bad config")])
+def test_broken_config_json_is_one_line(text, needle, saved_run, tmp_path, capsys):
+    run_dir = copy_run(saved_run, str(tmp_path / "run"))
+    open(os.path.join(run_dir, CONFIG), "w").write(text)
+    assert cli.main(["train", "--resume", run_dir]) == 2
+    one_line_error(capsys, needle)
+
+
+def test_train_out_refuses_an_existing_run(saved_run, capsys, no_training):
+    before = snapshot(saved_run)
+    assert cli.main(["train", "--out", saved_run, *sets(TINY)]) == 2
+    one_line_error(capsys, "already holds a run")
+    assert snapshot(saved_run) == before and not no_training
+
+
+def test_train_out_refuses_a_run_without_checkpoint(saved_run, tmp_path, capsys, no_training):
+    run_dir = copy_run(saved_run, str(tmp_path / "run"), names=(CONFIG, METRICS))
+    before = snapshot(run_dir)
+    code = cli.main(["train", "--out", run_dir, *sets({**TINY, "batch_size": 8})])
+    assert code == 2 and not no_training
+    assert snapshot(run_dir) == before
+
+
+def test_train_out_on_a_file_is_one_line(tmp_path, capsys):
+    path = tmp_path / "afile"
+    path.write_text("x")
+    assert cli.main(["train", "--out", str(path), *sets(TINY)]) == 2
+    one_line_error(capsys, "afile")
+    assert path.read_text() == "x"
+
+
+# --- a torn metrics row (a kill inside a multi-write append, or a power cut) -------------
+
+def _torn(saved_run, tmp_path, tail):
+    run_dir = copy_run(saved_run, str(tmp_path / "run"))
+    with open(os.path.join(run_dir, METRICS), "a") as f:
+        f.write(tail)  # no newline: the rest of the row was never written
+    config, seeds, seed = read_config(run_dir)
+    run = Run(config, run_dir, seeds, seed)
+    run.truncate_metrics(run.load()[1])
+    return read_rows(run_dir, drop=())
+
+
+def test_resume_drops_a_torn_row_after_the_checkpoint(saved_run, tmp_path):
+    rows = _torn(saved_run, tmp_path, "0,1,80,640,8")
+    assert [int(r["iteration"]) for r in rows] == [40]
+
+
+@pytest.mark.parametrize("tail", ["0,1", "0,1,8"])
+def test_resume_drops_a_torn_row(tail, saved_run, tmp_path):
+    rows = _torn(saved_run, tmp_path, tail)
+    assert [int(r["iteration"]) for r in rows] == [40]
+    assert all(None not in r.values() and "" not in (r["seed"], r["chunk"]) for r in rows)
+
+
+# --- golden files ---------------------------------------------------------------------
+
+HEADER = {"type": "header", "server_param": {}}
+EPISODE = {"commands": ["(dash 10)"], "states": [{}, {}], "category": "dash"}
+
+
+def _lines(*objs):
+    return "".join(json.dumps(o) + "\n" for o in objs).encode()
+
+
+NOT_GOLDEN = {
+    "text": b"hello world\n",
+    "empty": b"",
+    "binary": bytes(range(256)),
+    "no header": _lines({"a": 1}),
+    "a list": _lines([1]),
+    "episode not an object": _lines(HEADER, 5),
+    "episode lacks fields": _lines(HEADER, {"commands": []}),
+    "states and commands mismatch": _lines(HEADER, {**EPISODE, "states": [{}]}),
+    "unknown command": _lines(HEADER, {**EPISODE, "commands": ["(fly 1)"],
+                                       "states": [{}, {}]}),
+}
+NOT_GOLDEN_BUGS = {
+    "server_param a list": _lines({**HEADER, "server_param": [1, 2]}, EPISODE),
+    "server_param out of range": _lines({**HEADER, "server_param": {"ball_decay": 5.0}},
+                                        EPISODE),
+    "states not objects": _lines(HEADER, {**EPISODE, "states": [1, 2]}),
+    "states lack the player": _lines(HEADER, EPISODE),
+    "header only": _lines(HEADER),
+}
+
+
+def _golden_one_line(path, capsys):
+    code = golden.main([str(path)])
+    captured = capsys.readouterr()
+    assert code == 2, (code, captured.out[-300:])
+    err = captured.err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("error:"), err
+    assert captured.out == ""
+
+
+@pytest.mark.parametrize("name", sorted(NOT_GOLDEN))
+def test_golden_rejects_a_non_golden_file(name, tmp_path, capsys):
+    path = tmp_path / "file.jsonl"
+    path.write_bytes(NOT_GOLDEN[name])
+    _golden_one_line(path, capsys)
+
+
+@pytest.mark.parametrize("name", sorted(NOT_GOLDEN_BUGS))
+def test_golden_rejects_a_malformed_golden_file(name, tmp_path, capsys):
+    path = tmp_path / "file.jsonl"
+    path.write_bytes(NOT_GOLDEN_BUGS[name])
+    _golden_one_line(path, capsys)
+
+
+def test_golden_command_line_on_a_non_golden_file(tmp_path):
+    path = tmp_path / "notes.txt"
+    path.write_text("this is not a golden file\n")
+    missing = tmp_path / "missing.jsonl"
+    for target in (path, missing):
+        done = subprocess.run([sys.executable, "-m", "hfojax.golden", str(target)],
+                              capture_output=True, text=True, env=ENV, timeout=120)
+        assert done.returncode == 2, done
+        err = done.stderr.strip().splitlines()
+        assert len(err) == 1 and str(target) in err[0], err
+        assert done.stdout == ""
