@@ -410,9 +410,9 @@ def check_flat_action(state, flat, noise, seed):
     """A flat actor output of arbitrary floats: the same invariants; non-finite
     scores are an invalid action."""
     r = run_step(state, flat, noise, seed)
-    _check_features(r["final"], r["tiny"], "final_observation")
+    _check_features(r["final"], what="final_observation")
     done = bool(r["term"] or r["trunc"])
-    _check_features(r["obs"], r["tiny"] if not done else None, "obs")
+    _check_features(r["obs"], what="obs")
     if not np.all(np.isfinite(flat[:ENV.n_kinds])):
         assert r["invalid"] == 1
     slack = 0.0
@@ -501,7 +501,7 @@ def test_post_reflection_keeps_the_speed():
     assert speed(r["world"].ball_vel) <= p.ball_speed_max * p.ball_decay + 1e-5
 
 
-# --- a known defect: unit vectors of tiny vectors --------------------------------
+# --- unit vectors of tiny vectors (XLA flushes subnormal squares) --------------------------------
 
 _FEATURES = jax.jit(lambda w: features.features(w, False, False, False, PARAMS[False]))
 
