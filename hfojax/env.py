@@ -6,8 +6,8 @@
 
 `reset` and `step` are pure and jittable and `vmap` over episodes (and over a
 batch of `EnvParams`). `step` auto-resets: when an episode ends, the returned
-`obs` and `state` are those of a fresh episode and `info["final_observation"]`
-holds the observation of the ending step. A goal or an out of bounds is
+`obs` and `state` are those of a fresh episode, and `info["final_observation"]`
+and `info["final_state"]` hold the observation and state the ending step reached. A goal or an out of bounds is
 `terminated`; OUT_OF_TIME (the untouched limit or `frames_per_trial`) is
 `truncated`. The outcome uses HFO's status codes (`hfojax.referee`).
 
@@ -54,17 +54,21 @@ class EnvState:
     episode_return: jax.Array  # float32
 
 
-def reset_world(key, params: EnvParams, body) -> physics.World:
-    """HFO's reset distribution; the body angle carries over (`body`)."""
-    k_bx, k_by, k_off, k_ax, k_ay = jax.random.split(key, 5)
+RESET_DRAWS = 5  # U(0, 1) draws of a reset: ball x, ball y, offset, agent x, agent y
+
+
+def reset_world(u, params: EnvParams, body) -> physics.World:
+    """HFO's reset distribution from `RESET_DRAWS` U(0, 1) draws `u`; the body
+    angle carries over (`body`)."""
     half_l, half_w = params.pitch_length / 2.0, params.pitch_width / 2.0
     ball = jnp.stack([
-        jax.random.uniform(k_bx, (), minval=params.ball_x_min, maxval=params.ball_x_max) * half_l,
-        jax.random.uniform(k_by, (), minval=-params.ball_y_max, maxval=params.ball_y_max) * half_w,
+        (params.ball_x_min + (params.ball_x_max - params.ball_x_min) * u[0]) * half_l,
+        params.ball_y_max * (2.0 * u[1] - 1.0) * half_w,
     ])
-    offset = jnp.asarray(AGENT_OFFSETS, jnp.float32)[jax.random.randint(k_off, (), 0, 10)]
-    u = jnp.stack([jax.random.uniform(k_ax, ()), jax.random.uniform(k_ay, ())])
-    agent = ball + AGENT_SPREAD * (u + offset)
+    n_offsets = len(AGENT_OFFSETS)
+    index = jnp.minimum((u[2] * n_offsets).astype(jnp.int32), n_offsets - 1)
+    offset = jnp.asarray(AGENT_OFFSETS, jnp.float32)[index]
+    agent = ball + AGENT_SPREAD * (u[3:5] + offset)
     agent = jnp.stack([jnp.clip(agent[0], *AGENT_X_RANGE),
                        jnp.clip(agent[1], -AGENT_Y_MAX, AGENT_Y_MAX)])
     return physics.make_world(agent, body, ball, params)
@@ -97,9 +101,8 @@ class HFOEnv:
 
     def reset(self, key, params: EnvParams) -> tuple[jax.Array, EnvState]:
         """A new episode with a uniformly random body angle."""
-        k_body, k_reset = jax.random.split(key)
-        body = jax.random.uniform(k_body, (), minval=-180.0, maxval=180.0)
-        state = _new_episode(reset_world(k_reset, params, body))
+        u = jax.random.uniform(key, (RESET_DRAWS + 1,))
+        state = _new_episode(reset_world(u[1:], params, 360.0 * u[0] - 180.0))
         return observe(state, params), state
 
     def step(self, key, state: EnvState, action: actions.Action, params: EnvParams
@@ -108,10 +111,11 @@ class HFOEnv:
         if not isinstance(action, actions.Action):
             chex.assert_shape(action, (self.action_dim,))
             action = actions.from_flat(action, self.n_kinds)
-        k_cycle, k_reset = jax.random.split(key)
+        # One RNG call per step: the cycle's draws, then a possible reset's.
+        u = jax.random.uniform(key, (physics.N_DRAWS + RESET_DRAWS,))
         prev = state.world
         command, sent, invalid = actions.to_command(prev, action, params)
-        world, events = physics.cycle(physics.draws(k_cycle), prev, command, params)
+        world, events = physics.cycle(u[:physics.N_DRAWS], prev, command, params)
 
         goal = referee.goal_side(prev.ball_pos, world.ball_pos, params) == 1
         out = ~goal & ~referee.in_hfo_area(prev.ball_pos, params)
@@ -135,11 +139,12 @@ class HFOEnv:
             episode_return=state.episode_return + reward)
         final_obs = observe(stepped, params)
 
-        fresh = _new_episode(reset_world(k_reset, params, world.body))
+        fresh = _new_episode(reset_world(u[physics.N_DRAWS:], params, world.body))
         next_state = jax.tree.map(lambda a, b: jnp.where(done, a, b), fresh, stepped)
         obs = jnp.where(done, observe(fresh, params), final_obs)
         info = {
             "final_observation": final_obs,
+            "final_state": stepped,  # the state this step reached, before any auto-reset
             "outcome": outcome.astype(jnp.int32),
             "episode_length": time.astype(jnp.int32),
             "episode_return": stepped.episode_return,

@@ -264,28 +264,6 @@ def render_episode(states, params: EnvParams, path, fps: int = 10, title: str | 
 def _recorder(env, policy: Callable, max_steps: int, with_params: bool):
     """A jitted `lax.scan` of `max_steps` single-episode steps (no vmap)."""
     import jax
-    import jax.numpy as jnp
-
-    from hfojax import actions, features, physics
-    from hfojax.env import EnvState
-
-    def stepped_state(key, state, flat, info, params):
-        # What env.step computes before its auto-reset (it returns only the
-        # fresh state at an ending): the same command and the same draws,
-        # since step draws the cycle's noise from split(key)[0].
-        action = flat if isinstance(flat, actions.Action) else actions.from_flat(flat, env.n_kinds)
-        k_cycle, _ = jax.random.split(key)
-        prev = state.world
-        command, sent, _ = actions.to_command(prev, action, params)
-        world, events = physics.cycle(physics.draws(k_cycle), prev, command, params)
-        near = physics.norm(world.ball_pos - world.player_pos) < params.kickable_area
-        bonus = features.library_kickable(world, params) & ~features.library_kickable(prev, params)
-        return EnvState(world=world, time=info["episode_length"],
-                        untouched=jnp.where(near, 0, state.untouched + 1).astype(jnp.int32),
-                        last_sent=sent, collided_ball=events.collided_ball,
-                        collided_post=events.collided_post, touched=state.touched | near,
-                        kick_rewarded=state.kick_rewarded | bonus,
-                        episode_return=info["episode_return"])
 
     @jax.jit
     def run(key, params, policy_params):
@@ -297,8 +275,8 @@ def _recorder(env, policy: Callable, max_steps: int, with_params: bool):
             k_act, k_step = jax.random.split(key)
             flat = policy(policy_params, k_act, obs) if with_params else policy(k_act, obs)
             obs2, nxt, _, terminated, truncated, info = env.step(k_step, state, flat, params)
-            post = stepped_state(k_step, state, flat, info, params)
-            return (obs2, nxt), (state, post, terminated | truncated, info["outcome"])
+            return (obs2, nxt), (state, info["final_state"], terminated | truncated,
+                                 info["outcome"])
 
         _, out = jax.lax.scan(body, (obs, state), jax.random.split(k_run, max_steps))
         return out
@@ -318,11 +296,8 @@ def record_episode(env, policy, key, params: EnvParams, max_steps: int | None = 
 
     One `jax.jit(lax.scan(env.step))` of `max_steps` steps (default
     `params.frames_per_trial + 1`, the longest possible episode), no vmap; the
-    scan records the state BEFORE each step. Because `step` auto-resets, the
-    state reached by the ending step is never returned by `step`; it is
-    rebuilt in the scan from the same key, command and draws (and checked on
-    the host against the states that `step` did return, so a change in
-    `env.step` cannot silently desynchronise it). The result holds the reset
+    scan records the state BEFORE each step, and the ending state from
+    `info["final_state"]` (`step` auto-resets). The result holds the reset
     state, every intermediate state and the final (ending) state: episode
     length + 1 frames, as numpy arrays. If the episode does not end within
     `max_steps`, the `max_steps` + 1 states so far are returned.
@@ -341,12 +316,6 @@ def record_episode(env, policy, key, params: EnvParams, max_steps: int | None = 
     done = np.asarray(done)
     ended = bool(done.any())
     n = int(np.argmax(done)) + 1 if ended else int(max_steps)  # steps taken
-    # The rebuilt post-step states must equal the states step returned within the episode.
-    for a, b in zip(jax.tree.leaves(jax.tree.map(lambda x: x[: n - 1], post)),
-                    jax.tree.leaves(jax.tree.map(lambda x: x[1:n], pre))):
-        if not np.array_equal(a, b):
-            raise RuntimeError("record_episode: the rebuilt post-step state disagrees with "
-                               "env.step's; has env.step's use of its key changed?")
     states = jax.tree.map(lambda p, q: np.concatenate([p[:n], q[n - 1: n]]), pre, post)
     if return_info:
         return states, {"outcome": int(outcome[n - 1]) if ended else 0, "length": n}

@@ -148,15 +148,15 @@ def _step_and_cycle(key, state, action, params):
     obs, nxt, reward, term, trunc, info = ENV.step(key, state, action, params)
     if not isinstance(action, Action):
         action = actions.from_flat(action, ENV.n_kinds)
-    k_cycle, _ = jax.random.split(key)
     command, _, _ = actions.to_command(state.world, action, params)
-    world, events = physics.cycle(physics.draws(k_cycle), state.world, command, params)
+    final = info["final_state"]
+    world = final.world
     noop = Action(kind=jnp.int32(NOOP), power=jnp.float32(0), direction=jnp.float32(0))
     _, _, _, term2, _, info2 = ENV.step(jax.random.fold_in(key, 7), nxt, noop, params)
     return dict(obs=obs, next=nxt, reward=reward, term=term, trunc=trunc,
                 outcome=info["outcome"], final=info["final_observation"],
                 invalid=info["invalid_action"], world=world, command_kind=command.kind,
-                collided=events.collided_ball, post=events.collided_post,
+                collided=final.collided_ball, post=final.collided_post,
                 obs_of_next=observe(nxt, params),
                 term2=term2, outcome2=info2["outcome"],
                 kickable=features.library_kickable(state.world, params),
