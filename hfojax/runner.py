@@ -20,9 +20,8 @@ import io
 import json
 import os
 import signal
-import sys
 import time
-from typing import Any, Callable
+from typing import Callable
 
 import jax
 import jax.numpy as jnp
@@ -216,7 +215,6 @@ class Run:
                 signal.signal(s, h)
         if stop["signal"] is not None:
             log(f"stopped at iteration {it}; resume with: hfojax train --resume {self.run_dir}")
-        self.state = state
         return 0
 
 

@@ -411,7 +411,6 @@ def check_flat_action(state, flat, noise, seed):
     scores are an invalid action."""
     r = run_step(state, flat, noise, seed)
     _check_features(r["final"], what="final_observation")
-    done = bool(r["term"] or r["trunc"])
     _check_features(r["obs"], what="obs")
     if not np.all(np.isfinite(flat[:ENV.n_kinds])):
         assert r["invalid"] == 1
