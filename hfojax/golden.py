@@ -84,11 +84,12 @@ def _mode(state: dict) -> str:
     return state["pmode"]
 
 
-def _first_stamina_limited_dash(episode: dict, parsed, end: int, extra: float) -> int:
+def _first_stamina_limited_dash(episode: dict, parsed, end: int, params: EnvParams) -> int:
     """Index of the first dash whose power the stamina cuts (or `end`)."""
     for k, (kind, power, _) in enumerate(parsed[:end]):
-        need = -2.0 * power if power < 0 else power
-        if kind == physics.DASH and need > episode["states"][k]["player"]["stamina"] + extra:
+        need = float(physics.dash_stamina_need(power, params)[0])
+        stamina = episode["states"][k]["player"]["stamina"]
+        if kind == physics.DASH and need > stamina + float(params.extra_stamina):
             return k
     return end
 
@@ -151,7 +152,7 @@ def replay_episode(episode: dict, params: EnvParams) -> dict:
     last = next((i for i, m in enumerate(modes) if m != "play_on"), len(modes) - 1)
     sl = slice(0, last + 1)
     moved = modes[last] != "play_on" and modes[last] not in _GOAL_MODES
-    legs = _first_stamina_limited_dash(episode, parsed, last + 1, float(params.extra_stamina))
+    legs = _first_stamina_limited_dash(episode, parsed, last + 1, params)
     pos_sl = slice(0, min(legs, last if moved else last + 1))
     vel_sl = slice(0, min(legs, last if modes[last] != "play_on" else last + 1))
     body_sl = slice(0, min(legs, last + 1))

@@ -119,15 +119,20 @@ def _random_polar(u_r, u_a, max_r):
     return polar(u_r * max_r, 360.0 * u_a - 180.0)
 
 
+def dash_stamina_need(power, params: EnvParams):
+    """(stamina a dash of `power` asks for, the clamped power): backwards costs double."""
+    power = jnp.clip(power, params.min_dash_power, params.max_dash_power)
+    return jnp.where(power < 0.0, -2.0 * power, power), power
+
+
 def dash(world: World, power, direction, params: EnvParams):
     """Player::dash: returns (player acceleration, stamina left)."""
-    power = jnp.clip(power, params.min_dash_power, params.max_dash_power)
+    need, power = dash_stamina_need(power, params)
     direction = jnp.clip(direction, params.min_dash_angle, params.max_dash_angle)
     step = params.dash_angle_step
     direction = jnp.where(step > 0.0, step * jnp.round(direction / jnp.where(step > 0, step, 1.0)),
                           direction)  # jnp.round: half to even, as the server's rint
     back = power < 0.0
-    need = jnp.where(back, -2.0 * power, power)
     need = jnp.minimum(need, world.stamina + params.extra_stamina)
     stamina = jnp.maximum(0.0, world.stamina - need)
     power = jnp.where(back, -need / 2.0, need)

@@ -241,7 +241,8 @@ def _first_non_finite(metrics: dict, start: int) -> str | None:
     finite = np.asarray(metrics["finite"])
     if finite.all():
         return None
-    seed, step = np.argwhere(~finite)[np.argmin(np.argwhere(~finite)[:, 1])]
+    bad = np.argwhere(~finite)  # (seed, step) pairs
+    seed, step = bad[np.argmin(bad[:, 1])]
     names = [k for k in LOSSES if k in metrics and not np.isfinite(metrics[k][seed, step])]
     return f"{names[0] if names else 'parameter'} at iteration {start + step + 1} (seed {seed})"
 
