@@ -53,7 +53,7 @@ def _mpl():
     return matplotlib, Figure, FigureCanvasAgg
 
 
-def _new_figure(figsize, dpi):
+def new_figure(figsize, dpi):
     _, Figure, FigureCanvasAgg = _mpl()
     fig = Figure(figsize=figsize, dpi=dpi)
     FigureCanvasAgg(fig)  # attaches itself as fig.canvas
@@ -189,7 +189,7 @@ def render_state(state, params: EnvParams, path=None, ax=None, *, figsize=(4.0, 
                          f"{np.shape(world.player_pos)} (index a batch or use render_episode)")
     own = ax is None
     if own:
-        fig = _new_figure(figsize, dpi)
+        fig = new_figure(figsize, dpi)
         ax = fig.add_axes((0.09, 0.04, 0.89, 0.9 if title else 0.94))
     else:
         _mpl()
@@ -241,7 +241,7 @@ def render_episode(states, params: EnvParams, path, fps: int = 10, title: str | 
     cycles = None if cycles is None else np.asarray(cycles)
     n = player_pos.shape[0]
 
-    fig = _new_figure(figsize, dpi)
+    fig = new_figure(figsize, dpi)
     ax = fig.add_axes((0.09, 0.04, 0.89, 0.9 if title else 0.94))
     draw_field(ax, params)
     if title:

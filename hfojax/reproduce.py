@@ -109,7 +109,7 @@ def table_markdown(summary: dict) -> str:
 
 def figures(out: str, agents) -> None:
     """Figure 4 and 5 analogues and the success rate over training (PNG)."""
-    from hfojax.render import _new_figure
+    from hfojax.render import new_figure
 
     runs = {a: read_metrics(os.path.join(out, a)) for a in agents
             if os.path.exists(os.path.join(out, a, METRICS))}
@@ -119,7 +119,7 @@ def figures(out: str, agents) -> None:
         ax.plot(x, mean, label=label)
         ax.fill_between(x, np.nanmin(values, axis=0), np.nanmax(values, axis=0), alpha=0.2)
 
-    fig = _new_figure((6, 4), 100)
+    fig = new_figure((6, 4), 100)
     ax = fig.add_subplot()
     for agent in ("ddpg", "ce", "ce-rmr"):
         if agent in runs:
@@ -134,7 +134,7 @@ def figures(out: str, agents) -> None:
     if ce:
         rows = runs[ce][0]
         x = np.array([int(r["env_steps"]) for r in rows])
-        fig = _new_figure((6, 5), 100)
+        fig = new_figure((6, 5), 100)
         ax1, ax2 = fig.add_subplot(2, 1, 1), fig.add_subplot(2, 1, 2, sharex=None)
         ax1.plot(x, [float(r["intrinsic_mean"]) for r in rows], color="tab:purple")
         ax1.set(ylabel="intrinsic reward", title=f"Figure 5 analogue ({LABELS[ce]}, round 0)")
@@ -153,7 +153,7 @@ def figures(out: str, agents) -> None:
         fig.tight_layout()
         fig.savefig(os.path.join(out, "fig5_curiosity.png"))
 
-    fig = _new_figure((6, 4), 100)
+    fig = new_figure((6, 4), 100)
     ax = fig.add_subplot()
     for agent, rows in runs.items():
         band(ax, *_series(rows, "goal_rate"), LABELS[agent])
