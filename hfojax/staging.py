@@ -67,39 +67,72 @@ def init(example: Any, n_envs: int, window: int) -> StagingState:
         totals=jnp.zeros((n_envs, window + 1, N_CHANNELS), f32), t=jnp.int32(0))
 
 
-def push(state: StagingState, transition: Any, rewards: jax.Array, done: jax.Array, gamma: float):
-    """Stage one transition per environment; emit the one staged `window` steps ago.
+def _after(x: jax.Array, after: Any) -> jax.Array:
+    """`x` unchanged, made data-dependent on the arrays of `after`.
+
+    The delay line reads a slot (`emit`) and overwrites it in place (`stage`)
+    in the same step. XLA orders the two only through a data dependency;
+    without one it copies each whole staged array every step (10x at 1024
+    environments). An exact zero computed from `after` gives the dependency.
+    (`optimization_barrier` is dropped before XLA's copy insertion on CPU, so
+    it does not serve.)
+    """
+    total = sum(jnp.sum(leaf, dtype=jnp.float32) for leaf in jax.tree.leaves(after))
+    zero = 0 * jnp.nan_to_num(total)
+    return x ^ (zero != 0) if x.dtype == bool else x + zero.astype(x.dtype)
+
+
+def emit(state: StagingState, gamma: float):
+    """The transitions staged `window` steps ago, one per environment: their
+    episodes have ended. Returns (transitions, returns [n_envs, 2], valid [n_envs])."""
+    n_envs, window = state.k.shape
+    slot = state.t % window
+    read = lambda s: jax.lax.dynamic_index_in_dim(s, slot, axis=1, keepdims=False)
+    old_total = state.totals[jnp.arange(n_envs), read(state.episode) % (window + 1)]
+    discount = jnp.asarray(gamma, jnp.float32) ** read(state.k).astype(jnp.float32)
+    returns = (old_total - read(state.c_before)) / discount[:, None]
+    return jax.tree.map(read, state.slots), returns, read(state.filled)
+
+
+def stage(state: StagingState, transition: Any, rewards: jax.Array, done: jax.Array,
+          gamma: float, after: Any) -> StagingState:
+    """Write this step's transitions into the slots `emit` read, in place.
 
     `rewards` [n_envs, 2] (extrinsic, intrinsic), `done` [n_envs] ends the
-    episode with this transition. Returns (state, emitted transitions, their
-    returns [n_envs, 2], valid [n_envs]).
+    episode with this transition. `after`: arrays computed from what `emit`
+    returned, everything that reads it (the writes wait for them).
     """
     n_envs, window = state.k.shape
     chex.assert_shape(rewards, (n_envs, N_CHANNELS))
     chex.assert_shape(done, (n_envs,))
     slot = state.t % window
     envs = jnp.arange(n_envs)
-
-    # Emit the transition leaving the slot: its episode has ended.
-    old_total = state.totals[envs, state.episode[:, slot] % (window + 1)]
-    discount = jnp.asarray(gamma, jnp.float32) ** state.k[:, slot].astype(jnp.float32)
-    returns = (old_total - state.c_before[:, slot]) / discount[:, None]
-    emitted = jax.tree.map(lambda s: s[:, slot], state.slots)
-    valid = state.filled[:, slot]
-
-    # Stage the new transition.
+    def write(s, x):  # x [n_envs, ...] (or broadcastable) into slot `slot` of s [n_envs, window, ...]
+        x = jnp.broadcast_to(_after(jnp.asarray(x, s.dtype), after), s.shape[:1] + s.shape[2:])
+        return jax.lax.dynamic_update_index_in_dim(s, x, slot, axis=1)
     step_discount = jnp.asarray(gamma, jnp.float32) ** state.index.astype(jnp.float32)
     running = state.running + step_discount[:, None] * rewards
-    totals = state.totals.at[envs, state.episode_count % (window + 1)].set(
-        jnp.where(done[:, None], running, state.totals[envs, state.episode_count % (window + 1)]))
-    new_state = StagingState(
-        slots=jax.tree.map(lambda s, x: s.at[:, slot].set(x), state.slots, transition),
-        c_before=state.c_before.at[:, slot].set(state.running),
-        k=state.k.at[:, slot].set(state.index),
-        episode=state.episode.at[:, slot].set(state.episode_count),
-        filled=state.filled.at[:, slot].set(True),
+    current = state.episode_count % (window + 1)
+    totals = state.totals.at[envs, current].set(_after(
+        jnp.where(done[:, None], running, state.totals[envs, current]), after))
+    return StagingState(
+        slots=jax.tree.map(write, state.slots, transition),
+        c_before=write(state.c_before, state.running),
+        k=write(state.k, state.index),
+        episode=write(state.episode, state.episode_count),
+        filled=write(state.filled, jnp.ones((n_envs,), bool)),
         running=jnp.where(done[:, None], 0.0, running),
         index=jnp.where(done, 0, state.index + 1).astype(jnp.int32),
         episode_count=(state.episode_count + done).astype(jnp.int32),
         totals=totals, t=state.t + 1)
-    return new_state, emitted, returns, valid
+
+
+def push(state: StagingState, transition: Any, rewards: jax.Array, done: jax.Array, gamma: float):
+    """`emit` then `stage`: stage one transition per environment and emit the
+    one staged `window` steps ago. Returns (state, emitted transitions, their
+    returns [n_envs, 2], valid [n_envs]). Where the emitted transitions are
+    consumed later (e.g. inside a `lax.cond`), call `emit` and `stage` with
+    `after` = that consumer's result instead, so the writes stay in place.
+    """
+    emitted = emit(state, gamma)
+    return stage(state, transition, rewards, done, gamma, after=emitted), *emitted

@@ -200,17 +200,17 @@ class Trainer:
                            finite=m["finite"] & me["finite"] & jnp.isfinite(pred_loss))
         return (exploiter, explorer, predictor, replay_state), metrics
 
-    def _updates(self, state: TrainState, key):
-        agents = (state.exploiter, state.explorer, state.predictor, state.replay)
+    def _updates(self, agents, key):
+        """`updates_per_iter` update rounds; `agents` = (exploiter, explorer, predictor, replay)."""
         agents, metrics = jax.lax.scan(self._update_round, agents,
                                        jax.random.split(key, self.config.updates_per_iter))
         metrics = {k: (jnp.all(v) if k == "finite" else jnp.mean(v)) for k, v in metrics.items()}
         return agents[:3], metrics
 
-    def _no_updates(self, state: TrainState, key):
-        metrics = jax.eval_shape(self._updates, state, key)[1]
+    def _no_updates(self, agents, key):
+        metrics = jax.eval_shape(self._updates, agents, key)[1]
         zeros = jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), metrics)
-        return (state.exploiter, state.explorer, state.predictor), {**zeros, "finite": True}
+        return agents[:3], {**zeros, "finite": True}
 
     def iteration(self, state: TrainState, it):
         """One iteration (module docstring); `it` is the iteration number."""
@@ -233,23 +233,27 @@ class Trainer:
 
         transition = {"obs": state.obs, "action": flat, "reward": reward, "intrinsic": intrinsic,
                       "next_obs": next_obs, "terminal": terminal.astype(jnp.float32)}
-        staged, emitted, returns, _ = staging.push(
-            state.staging, transition, jnp.stack([reward, intrinsic], axis=-1), done, c.gamma)
+        emitted, returns, _ = staging.emit(state.staging, c.gamma)
         items = {**emitted, "mc_return": returns[:, 0], "mc_return_int": returns[:, 1]}
         replay_state = jax.lax.cond(
             it >= self.window, lambda r: self.buffer.add(r, items, k_replay), lambda r: r,
             state.replay)
+        # The staging writes wait for the replay's add, its reader (in place, no copy).
+        staged = staging.stage(state.staging, transition, jnp.stack([reward, intrinsic], axis=-1),
+                               done, c.gamma, after=(replay_state.head, replay_state.size))
 
         learning = (it >= self.learn_start) & (it % c.update_every == 0)
-        state = state.replace(replay=replay_state)
+        # Only what the updates read goes into the branch: an operand that is
+        # updated in place elsewhere (staging, env state) would be copied.
         (exploiter, explorer, predictor), upd = jax.lax.cond(
-            learning, self._updates, self._no_updates, state, k_update)
+            learning, self._updates, self._no_updates,
+            (state.exploiter, state.explorer, state.predictor, replay_state), k_update)
         n_updates = state.n_updates + jnp.where(learning, c.updates_per_iter, 0).astype(jnp.int32)
         n_rewarded = jnp.sum(reward > 0.0)
         epsilon = self._anneal(state, n_rewarded, n_updates)
 
         new_state = state.replace(
-            exploiter=exploiter, explorer=explorer, predictor=predictor, staging=staged,
+            replay=replay_state, exploiter=exploiter, explorer=explorer, predictor=predictor, staging=staged,
             env_state=env_state, obs=obs, epsilon=epsilon.astype(jnp.float32),
             explorer_calls=state.explorer_calls + n_explorer, n_updates=n_updates, key=key)
         outcome = jnp.where(done, info["outcome"], IN_GAME)
