@@ -103,3 +103,19 @@ def test_evaluate_reports_rates():
     assert result["episodes"] == 20
     assert 0.0 <= result["success_rate"] <= 1.0
     assert abs(sum(result["shares"].values()) - 1.0) < 1e-6
+
+
+@pytest.mark.parametrize("agent", ["ce-rmr", "ddpg"])
+def test_compiled_iteration_copies_no_staged_or_replay_array(agent):
+    """The carried delay line and replay are updated in place: XLA's compiled
+    loop holds no `copy` of an array that large (a missing data dependency, or
+    an operand passed needlessly into a branch, made it copy them every step)."""
+    cfg = make_config("quick", agent, **TINY)
+    trainer = train_lib.Trainer(cfg)
+    state = jax.eval_shape(trainer.init, jax.random.PRNGKey(0))
+    hlo = jax.jit(trainer.run, static_argnums=2, donate_argnums=0).lower(
+        state, jnp.int32(0), 4).compile().as_text()
+    staged = f"{cfg.n_envs},{cfg.staging_window}"
+    copies = [line for line in hlo.splitlines() if " copy(" in line
+              and (f"[{staged}" in line or f"[{cfg.replay_capacity}" in line)]
+    assert not copies, copies[:3]
