@@ -112,11 +112,14 @@ PRESETS: dict[str, dict[str, Any]] = {
         tau=1e-4, adam_b1=0.9, reward_scale=1.0, epsilon_schedule="reference",
         train_iters=5_000_000),
     # A 2-core CPU: small networks, many parallel episodes, a low update-to-data ratio [F].
+    # 5,000 iterations of 1,024 episodes in parallel: 5.1 M steps, about the paper's
+    # 50,000 training episodes per round, with 20,000 updates.
     "quick": dict(
-        n_envs=128, normalized_actions=True, hidden=(128, 128), predictor_hidden=(128, 128), init_std=0.0,
-        lr_actor=1e-4, lr_critic=1e-3, tau=5e-3, batch_size=128, replay_capacity=200_000,
-        updates_per_iter=2, warmup_iters=600, epsilon_schedule="paper", epsilon_factor=0.995,
-        explorer_random_rate=1e-4, train_iters=10_000, chunk_iters=1_000, eval_episodes=1000),
+        n_envs=1024, normalized_actions=True, hidden=(128, 128), predictor_hidden=(128, 128),
+        init_std=0.0, lr_actor=1e-4, lr_critic=1e-3, tau=5e-3, batch_size=128,
+        replay_capacity=500_000, updates_per_iter=4, warmup_iters=600, epsilon_schedule="paper",
+        epsilon_factor=0.995, explorer_random_rate=1e-4, train_iters=5_000, chunk_iters=1_000,
+        eval_episodes=1000),
 }
 
 def _check(cfg: Config) -> Config:
