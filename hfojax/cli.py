@@ -25,7 +25,7 @@ class CliError(Exception):
     pass
 
 
-def _override(text: str):
+def parse_override(text: str):
     """`--set name=value`: value parsed as JSON, else taken as a string."""
     if "=" not in text:
         raise argparse.ArgumentTypeError(f"--set takes name=value, got {text!r}")
@@ -158,7 +158,7 @@ def build_parser() -> argparse.ArgumentParser:
     def config_args(p, defaults: bool):
         p.add_argument("--agent", choices=sorted(AGENTS), default="ce-rmr" if defaults else None)
         p.add_argument("--preset", choices=sorted(PRESETS), default="quick" if defaults else None)
-        p.add_argument("--set", action="append", type=_override, metavar="FIELD=VALUE",
+        p.add_argument("--set", action="append", type=parse_override, metavar="FIELD=VALUE",
                        help="override one Config field (JSON value), repeatable")
         p.add_argument("--config", metavar="FILE.json", help="a JSON object of Config fields")
 
@@ -184,7 +184,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--episodes", type=_positive, default=1000, help="test episodes per round")
     p.add_argument("--agents", nargs="+", choices=sorted(AGENTS),
                    default=["ddpg", "ce", "ce-rmr", "ddpg-shaped"])
-    p.add_argument("--set", action="append", type=_override, metavar="FIELD=VALUE")
+    p.add_argument("--set", action="append", type=parse_override, metavar="FIELD=VALUE")
     p.add_argument("--devices", default=1, metavar="all|N", help="shard the rounds over devices")
     p.set_defaults(func=cmd_reproduce)
 
