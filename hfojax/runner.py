@@ -94,6 +94,7 @@ class Run:
         self.trainer = Trainer(config)
         self._chunk = jax.jit(jax.vmap(self.trainer.run, in_axes=(0, None, None)),
                               static_argnums=2, donate_argnums=0)
+        self._replay_mean_return = jax.jit(jax.vmap(self.trainer.replay_mean_return))
 
     # --- state and files ----------------------------------------------------
     def keys(self):
@@ -200,6 +201,7 @@ class Run:
                         f"(iteration {it}) is kept in {self.run_dir}")
                     return 3
                 state = new_state
+                metrics["replay_mean_return"] = np.asarray(self._replay_mean_return(state))
                 rows, first_goal = _rows(metrics, it, n, c, first_goal,
                                          time.perf_counter() - t0)
                 it += n
@@ -275,7 +277,7 @@ def _rows(metrics, start: int, n: int, c: Config, first_goal, wall: float):
                          "predictor_loss")},
             "intrinsic_mean": round(float(np.mean(metrics["intrinsic_mean"][s])), 5),
             "replay_size": int(metrics["replay_size"][s, -1]),
-            "replay_mean_return": round(float(metrics["replay_mean_return"][s, -1]), 5),
+            "replay_mean_return": round(float(metrics["replay_mean_return"][s]), 5),
             "first_goal_iteration": int(first_goal[s]), "wall_s": round(wall, 1)})
     return rows, first_goal
 

@@ -258,7 +258,6 @@ class Trainer:
             explorer_calls=state.explorer_calls + n_explorer, n_updates=n_updates, key=key)
         outcome = jnp.where(done, info["outcome"], IN_GAME)
         size = self.buffer.size(replay_state)
-        stored = jnp.arange(c.replay_capacity) < size
         metrics = {
             "episodes": jnp.sum(done).astype(jnp.int32),
             "goals": jnp.sum(outcome == GOAL).astype(jnp.int32),
@@ -271,12 +270,18 @@ class Trainer:
             "epsilon": new_state.epsilon,
             "intrinsic_mean": jnp.mean(intrinsic),
             "replay_size": size,
-            "replay_mean_return": jnp.sum(jnp.where(stored, replay_state.storage["mc_return"],
-                                                    0.0)) / jnp.maximum(size, 1),
             "updated": learning,
             **upd,
         }
         return new_state, metrics
+
+    def replay_mean_return(self, state: TrainState) -> jax.Array:
+        """Mean Monte Carlo return of the stored memories (what RMR keeps); read
+        once per chunk by the host, not every iteration (it sums the whole replay)."""
+        size = self.buffer.size(state.replay)
+        stored = jnp.arange(self.config.replay_capacity) < size
+        returns = jnp.where(stored, state.replay.storage["mc_return"], 0.0)
+        return jnp.sum(returns) / jnp.maximum(size, 1)
 
     # --- many iterations ---------------------------------------------------
     def run(self, state: TrainState, start, n_iters: int):
