@@ -7,9 +7,15 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 OUT="${OUT:-gpu_results}"
 mkdir -p "$OUT"
-python3 -m venv .venv-gpu
-. .venv-gpu/bin/activate
-pip install --quiet -e . "jax[cuda12]"
+# Use the machine's own CUDA JAX (with flax, optax, chex) where it has one: GPU
+# machines are often offline. Otherwise install one into a venv.
+if python3 -c "import jax, flax, optax, chex; assert jax.devices('gpu')" 2>/dev/null; then
+    export PYTHONPATH="$PWD${PYTHONPATH:+:$PYTHONPATH}"
+else
+    python3 -m venv .venv-gpu
+    . .venv-gpu/bin/activate
+    pip install --quiet -e . "jax[cuda12]"
+fi
 python -c "import jax; print(jax.devices())" | tee "$OUT/devices.txt"
 timeout 150 python benchmarks/env_throughput.py --batches 1024 16384 65536 262144 \
     --numpy-steps 5000 --json "$OUT/env_throughput.json" | tee "$OUT/env_throughput.txt"
