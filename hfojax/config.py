@@ -21,6 +21,7 @@ from typing import Any
 from hfojax.params import REWARD_BINARY, REWARD_HAND_CRAFTED
 
 EPSILON_SCHEDULES = ("paper", "reference", "linear")
+NOVELTIES = ("forward", "rnd")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -48,6 +49,7 @@ class Config:
     init_std: float = 0.01  # [P][H] N(0, 0.01) weights, zero biases
     predictor_hidden: tuple = (1024, 512, 256, 128)  # [P] (same MLP shape)
     predict_delta: bool = True  # [F] predicting s' - s learned, s' did not
+    novelty: str = "forward"  # [P] forward model P(s, a); "rnd": Burda et al. 2018 (ALGORITHM.md)
     # --- DDPG ---
     lr_actor: float = 1e-3  # [P]
     lr_critic: float = 1e-3  # [P]
@@ -99,6 +101,8 @@ AGENTS: dict[str, dict[str, Any]] = {
                  epsilon_schedule="linear"),
     "ce": dict(curiosity=True, rmr=False, reward_kind=REWARD_BINARY),
     "ce-rmr": dict(curiosity=True, rmr=True, reward_kind=REWARD_BINARY),
+    # Not in the paper: CE + RMR with RND's novelty of the next state (its future work).
+    "ce-rnd-rmr": dict(curiosity=True, rmr=True, reward_kind=REWARD_BINARY, novelty="rnd"),
     "ddpg-shaped": dict(curiosity=False, rmr=False, reward_kind=REWARD_HAND_CRAFTED,
                         epsilon_schedule="linear"),
 }
@@ -130,6 +134,8 @@ def _check(cfg: Config) -> Config:
         fail("agent", f"must be one of {sorted(AGENTS)}")
     if cfg.preset not in PRESETS:
         fail("preset", f"must be one of {sorted(PRESETS)}")
+    if cfg.novelty not in NOVELTIES:
+        fail("novelty", f"must be one of {list(NOVELTIES)}")
     if cfg.epsilon_schedule not in EPSILON_SCHEDULES:
         fail("epsilon_schedule", f"must be one of {list(EPSILON_SCHEDULES)}")
     if cfg.n_kinds not in (3, 4):

@@ -1,11 +1,13 @@
-"""Curious Exploration's forward-model predictor (the paper, section "Curious
-Exploration"): P(s, a) -> (s', r), trained on ||P(s, a) - (s', r)||^2, its
-prediction error being the explorer's intrinsic reward.
+"""Curious Exploration's novelty model (the paper, section "Curious
+Exploration"): the forward model P(s, a) -> (s', r), trained on
+||P(s, a) - (s', r)||^2, its prediction error being the explorer's intrinsic
+reward. The same functions serve RND (``novelty="rnd"``: f_hat(s') against a
+fixed random f(s'), ALGORITHM.md's "swappable novelty").
 
-Pure functions of a ``PredictorState`` pytree; the predictor module
-(``hfojax.networks.Predictor``, which already returns its prediction in the
-space of concat(s', r) even with ``predict_delta``) and ``PredictorHyper``
-are static arguments.
+Pure functions of a ``PredictorState`` pytree; the novelty module
+(``hfojax.networks.Predictor`` or ``RandomNetworkDistillation``, each with an
+``error(obs, action, next_obs, reward)`` method) and ``PredictorHyper`` are
+static arguments.
 """
 
 from __future__ import annotations
@@ -61,11 +63,9 @@ def init_predictor(
     action_dim: int,
 ) -> PredictorState:
     """Fresh predictor state."""
-    params = predictor.init(
-        key,
-        jnp.zeros((1, state_dim), jnp.float32),
-        jnp.zeros((1, action_dim), jnp.float32),
-    )
+    obs = jnp.zeros((1, state_dim), jnp.float32)
+    params = predictor.init(key, obs, jnp.zeros((1, action_dim), jnp.float32), obs,
+                            jnp.zeros((1,), jnp.float32), method="error")
     return PredictorState(
         params=params,
         opt_state=make_predictor_optimizer(hyper).init(params),
@@ -82,12 +82,12 @@ def prediction_error(
     *,
     predictor: nn.Module,
 ) -> chex.Array:
-    """P(s, a) - concat(s', r): [B, state_dim + 1]."""
+    """The novelty model's error [B, K]: P(s, a) - concat(s', r) for the
+    paper's forward model (K = state_dim + 1), f_hat(s') - f(s') for RND."""
     chex.assert_rank([obs, action, next_obs, reward], [2, 2, 2, 1])
     chex.assert_equal_shape([obs, next_obs])
     chex.assert_equal_shape_prefix([obs, action, reward], 1)
-    target = jnp.concatenate([next_obs, reward[:, None]], axis=-1)
-    return predictor.apply(params, obs, action) - target
+    return predictor.apply(params, obs, action, next_obs, reward, method="error")
 
 
 def predictor_loss(

@@ -14,6 +14,7 @@ from __future__ import annotations
 import functools
 
 import chex
+import jax
 import flax.linen as nn
 import jax.numpy as jnp
 
@@ -130,6 +131,38 @@ class Predictor(nn.Module):
         chex.assert_shape(out, (obs.shape[0], self.state_dim + 1))
         return out
 
+    def error(self, obs, action, next_obs, reward) -> chex.Array:
+        """P(s, a) - concat(s', r): [B, state_dim + 1]."""
+        chex.assert_rank([next_obs, reward], [2, 1])
+        return self(obs, action) - jnp.concatenate([next_obs, reward[:, None]], axis=-1)
+
+
+class RandomNetworkDistillation(nn.Module):
+    """RND novelty (Burda et al. 2018; ALGORITHM.md, "swappable novelty"): a
+    trained network f_hat(s') regresses a fixed, randomly initialised f(s').
+
+    ``error`` is f_hat(s') - f(s'), [B, out_dim]: large on next states unlike
+    those trained on, whatever the action that led there. f has LeCun-normal
+    weights (an N(0, 0.01) target would be near zero everywhere) and sits
+    behind ``stop_gradient``, so its gradients are zero and Adam leaves it as
+    it is.
+    """
+
+    state_dim: int
+    out_dim: int = 64
+    hidden: tuple[int, ...] = PAPER_HIDDEN
+    activation: str = PAPER_ACTIVATION
+    init_std: float = PAPER_INIT_STD
+
+    @nn.compact
+    def error(self, obs, action, next_obs, reward) -> chex.Array:
+        del obs, action, reward
+        chex.assert_rank(next_obs, 2)
+        chex.assert_axis_dimension(next_obs, 1, self.state_dim)
+        target = MLP(self.hidden, self.out_dim, self.activation, 0.0, name="target")
+        f_hat = MLP(self.hidden, self.out_dim, self.activation, self.init_std, name="predictor")
+        return f_hat(next_obs) - jax.lax.stop_gradient(target(next_obs))
+
 
 def make_actor(
     action_dim: int,
@@ -156,6 +189,12 @@ def make_predictor(
     hidden: tuple[int, ...] = PAPER_HIDDEN,
     activation: str = PAPER_ACTIVATION,
     init_std: float = PAPER_INIT_STD,
-) -> Predictor:
-    """The CE predictor with the paper's architecture unless overridden."""
+    novelty: str = "forward",
+) -> nn.Module:
+    """The CE novelty model: the paper's forward model (``novelty="forward"``)
+    or RND (``"rnd"``), with the paper's architecture unless overridden. Both
+    have ``error(obs, action, next_obs, reward)``."""
+    if novelty == "rnd":
+        return RandomNetworkDistillation(state_dim, hidden=tuple(hidden), activation=activation,
+                                         init_std=init_std)
     return Predictor(state_dim, predict_delta, tuple(hidden), activation, init_std)

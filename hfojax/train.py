@@ -86,7 +86,7 @@ def make_nets(config: Config, action_dim: int, state_dim: int) -> Nets:
         critic=networks.make_critic(config.hidden, config.activation, config.init_std),
         predictor=networks.make_predictor(state_dim, config.predict_delta,
                                           config.predictor_hidden, config.activation,
-                                          config.init_std))
+                                          config.init_std, config.novelty))
 
 
 class Trainer:

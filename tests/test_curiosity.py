@@ -83,3 +83,29 @@ def test_vmapped_predictor_update_over_seeds():
         new.params, batches["obs"], batches["action"], batches["next_obs"], rewards
     )
     assert ir.shape == (n, B) and bool(jnp.all(ir >= 0))
+
+
+def test_rnd_novelty_trains_its_predictor_only_and_falls_on_seen_states():
+    """RND: f_hat(s') learns the fixed random f(s') on the states it is trained
+    on (their intrinsic reward falls), f never moves, and states unlike them
+    keep a larger error."""
+    rnd = networks.make_predictor(S, hidden=(64, 64), init_std=0.0, novelty="rnd")
+    state = curiosity.init_predictor(
+        jax.random.PRNGKey(0), predictor=rnd, hyper=HYPER, state_dim=S, action_dim=A
+    )
+    batch, reward = _batch(jax.random.PRNGKey(1))
+    batch["next_obs"] = jnp.clip(batch["next_obs"], -1.0, 1.0) * 0.5
+    ir = jax.jit(functools.partial(curiosity.intrinsic_reward, predictor=rnd))
+    args = lambda s, nxt: (s.params, batch["obs"], batch["action"], nxt, reward)  # noqa: E731
+    before = ir(*args(state, batch["next_obs"]))
+    step = jax.jit(functools.partial(curiosity.predictor_update, predictor=rnd, hyper=HYPER))
+    state, _ = jax.lax.scan(lambda s, _: step(s, batch, reward), state, None, length=300)
+    after = ir(*args(state, batch["next_obs"]))
+    assert float(after.mean()) < 0.3 * float(before.mean())
+    unlike = -jnp.sign(batch["next_obs"])  # the corners opposite the trained states
+    assert float(ir(*args(state, unlike)).mean()) > 3.0 * float(after.mean())
+    fresh = curiosity.init_predictor(
+        jax.random.PRNGKey(0), predictor=rnd, hyper=HYPER, state_dim=S, action_dim=A
+    )
+    jax.tree.map(np.testing.assert_array_equal,
+                 fresh.params["params"]["target"], state.params["params"]["target"])

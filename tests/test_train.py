@@ -119,3 +119,11 @@ def test_compiled_iteration_copies_no_staged_or_replay_array(agent):
     copies = [line for line in hlo.splitlines() if " copy(" in line
               and (f"[{staged}" in line or f"[{cfg.replay_capacity}" in line)]
     assert not copies, copies[:3]
+
+
+def test_rnd_novelty_agent_trains_with_finite_losses():
+    cfg = make_config("quick", "ce-rnd-rmr", **{**TINY, "train_iters": 60})
+    _, metrics = jax.jit(train_lib.make_train(cfg))(jax.random.PRNGKey(0))
+    updated = np.asarray(metrics["updated"])
+    assert updated.sum() > 0 and bool(np.all(metrics["finite"]))
+    assert float(np.asarray(metrics["intrinsic_mean"]).mean()) > 0.0
