@@ -580,19 +580,26 @@ def _check_buffer(buf, state, added_ids, added_rets):
     return ids
 
 
-def check_fifo(stream, seed):
-    state = FIFO.init(EXAMPLE)
+def _check_keeps_newest(buffer, add, stream, seed):
+    """Feed `stream` to `buffer`: after every batch it must hold exactly the
+    newest min(total, CAP) items, oldest first, as a FIFO does, and have
+    forgotten exactly the oldest ones. Returns the final state."""
+    state = buffer.init(EXAMPLE)
     added, rets = [], []
     for b, batch_rets in enumerate(stream):
         ids = list(range(len(added), len(added) + len(batch_rets)))
-        state = FIFO_ADD(state, items(ids, batch_rets), raw_key(seed + b))
+        state = add(state, items(ids, batch_rets), raw_key(seed + b))
         added += ids
         rets += batch_rets
-        stored = _check_buffer(FIFO, state, added, rets)
-        # FIFO: exactly the newest min(total, capacity) items, oldest first
+        stored = _check_buffer(buffer, state, added, rets)
         assert stored == added[-CAP:], stored
         forgotten = sorted(set(added) - set(stored))
         assert forgotten == added[:len(added) - len(stored)]
+    return state
+
+
+def check_fifo(stream, seed):
+    _check_keeps_newest(FIFO, FIFO_ADD, stream, seed)
 
 
 test_fifo_stream, test_fifo_stream_stress = properties(stream=streams(), seed=seeds)(check_fifo)
@@ -630,23 +637,9 @@ test_rmr_stream, test_rmr_stream_stress = properties(stream=streams(), seed=seed
 forgettable = st.sampled_from([math.nan, -math.inf, 0.0, -0.0, -1.0, -1e30, -3.4028235e38])
 
 
-def _check_rmr_is_fifo(buffer, add, stream, seed):
-    """Feed `stream` to an RMR buffer whose f is 1 for every memory: it must keep
-    exactly the newest `CAP` items, as a FIFO does, without the fallback."""
-    state = buffer.init(EXAMPLE)
-    added, rets = [], []
-    for b, batch_rets in enumerate(stream):
-        ids = list(range(len(added), len(added) + len(batch_rets)))
-        state = add(state, items(ids, batch_rets), raw_key(seed + b))
-        added += ids
-        rets += batch_rets
-        assert _check_buffer(buffer, state, added, rets) == added[-CAP:]
-    return state
-
-
 def check_rmr_forgettable_is_fifo(stream, seed):
     """With f = 1 for every memory (returns <= 0, -inf, NaN), RMR is FIFO exactly."""
-    state = _check_rmr_is_fifo(RMR, RMR_ADD, stream, seed)
+    state = _check_keeps_newest(RMR, RMR_ADD, stream, seed)
     assert int(state.n_fallbacks) == 0 and int(state.n_forced) == 0
 
 
@@ -656,7 +649,7 @@ test_rmr_nan_and_nonpositive_is_fifo, test_rmr_nan_and_nonpositive_is_fifo_stres
 
 def check_rmr_nan_f_is_one(stream, seed):
     """alpha = 0: f = exp(-0 * ret) is 1, or NaN for +-inf returns (documented: f = 1)."""
-    state = _check_rmr_is_fifo(RMR0, RMR0_ADD, stream, seed)
+    state = _check_keeps_newest(RMR0, RMR0_ADD, stream, seed)
     assert int(state.n_fallbacks) == 0
 
 

@@ -31,18 +31,12 @@ def assert_same(a, b):
 
 
 @needs_devices
-def test_seeds_sharded_over_four_devices_equal_unsharded(tmp_path):
-    state, sharded = metrics_of(tmp_path, "a", seeds=4, devices=4)
+@pytest.mark.parametrize("seeds", [4, 1], ids=["seeds-axis", "environments-axis"])
+def test_sharded_over_four_devices_equals_unsharded(tmp_path, seeds):
+    """4 seeds shard over the seeds axis; 1 seed shards its environments."""
+    state, sharded = metrics_of(tmp_path, "sharded", seeds=seeds, devices=4)
     assert len(state.obs.sharding.device_set) == 4
-    _, single = metrics_of(tmp_path, "b", seeds=4, devices=1)
-    assert_same(sharded, single)
-
-
-@needs_devices
-def test_environments_sharded_over_four_devices_equal_unsharded(tmp_path):
-    state, sharded = metrics_of(tmp_path, "c", seeds=1, devices=4)
-    assert len(state.obs.sharding.device_set) == 4
-    _, single = metrics_of(tmp_path, "d", seeds=1, devices=1)
+    _, single = metrics_of(tmp_path, "single", seeds=seeds, devices=1)
     assert_same(sharded, single)
 
 
