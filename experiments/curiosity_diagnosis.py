@@ -21,12 +21,16 @@ import jax.numpy as jnp
 import numpy as np
 
 from hfojax import curiosity
+from hfojax.actions import KIND_NAMES
 from hfojax.cli import parse_override
 from hfojax.config import make_config
 from hfojax.features import KICKABLE
 from hfojax.train import Trainer
 
-KINDS = ("dash", "turn", "kick", "tackle")
+
+
+def _kind(k: int) -> str:
+    return KIND_NAMES[k].lower()
 
 
 def report(trainer: Trainer, state, key, samples: int) -> dict:
@@ -43,11 +47,11 @@ def report(trainer: Trainer, state, key, samples: int) -> dict:
     return {
         "squared_error": round(float(per_feature.sum()), 3),
         "top_features": {int(i): round(float(per_feature[i]), 3) for i in top},
-        "intrinsic_by_kind": {KINDS[k]: round(float(intrinsic[kind == k].mean()), 3)
+        "intrinsic_by_kind": {_kind(k): round(float(intrinsic[kind == k].mean()), 3)
                               for k in range(n_kinds) if (kind == k).any()},
-        "replay_kind_share": {KINDS[k]: round(float((kind == k).mean()), 3)
+        "replay_kind_share": {_kind(k): round(float((kind == k).mean()), 3)
                               for k in range(n_kinds)},
-        "explorer_greedy_kinds": {KINDS[k]: int(c) for k, c in enumerate(
+        "explorer_greedy_kinds": {_kind(k): int(c) for k, c in enumerate(
             np.bincount(greedy[:, :n_kinds].argmax(axis=1), minlength=n_kinds))},
         "kickable_share": round(float((np.asarray(batch["obs"])[:, KICKABLE] > 0).mean()), 5),
     }

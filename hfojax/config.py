@@ -117,7 +117,7 @@ PRESETS: dict[str, dict[str, Any]] = {
         train_iters=5_000_000),
     # A 2-core CPU: small networks, many parallel episodes, a low update-to-data ratio [F].
     # 5,000 iterations of 1,024 episodes in parallel: 5.1 M steps, about the paper's
-    # 50,000 training episodes per round, with 20,000 updates.
+    # 50,000 training episodes per round, with 17,600 updates (after the warm-up).
     "quick": dict(
         n_envs=1024, normalized_actions=True, hidden=(128, 128), predictor_hidden=(128, 128),
         init_std=0.0, lr_actor=1e-4, lr_critic=1e-3, tau=5e-3, batch_size=128,

@@ -7,9 +7,10 @@
 `reset` and `step` are pure and jittable and `vmap` over episodes (and over a
 batch of `EnvParams`). `step` auto-resets: when an episode ends, the returned
 `obs` and `state` are those of a fresh episode, and `info["final_observation"]`
-and `info["final_state"]` hold the observation and state the ending step reached. A goal or an out of bounds is
-`terminated`; OUT_OF_TIME (the untouched limit or `frames_per_trial`) is
-`truncated`. The outcome uses HFO's status codes (`hfojax.referee`).
+and `info["final_state"]` hold the observation and state the ending step
+reached. A goal or an out of bounds is `terminated`; OUT_OF_TIME (the
+untouched limit or `frames_per_trial`) is `truncated`. The outcome uses HFO's
+status codes (`hfojax.referee`).
 
 Episode rules (`../shared/spec/HFO_DOMAIN.md`, "Episodes" and "One cycle" 4):
 after each cycle the HFO referee checks GOAL, then OUT_OF_BOUNDS on the ball

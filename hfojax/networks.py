@@ -14,8 +14,8 @@ from __future__ import annotations
 import functools
 
 import chex
-import jax
 import flax.linen as nn
+import jax
 import jax.numpy as jnp
 
 PAPER_HIDDEN: tuple[int, ...] = (1024, 512, 256, 128)

@@ -107,7 +107,8 @@ def stage(state: StagingState, transition: Any, rewards: jax.Array, done: jax.Ar
     chex.assert_shape(done, (n_envs,))
     slot = state.t % window
     envs = jnp.arange(n_envs)
-    def write(s, x):  # x [n_envs, ...] (or broadcastable) into slot `slot` of s [n_envs, window, ...]
+
+    def write(s, x):  # x [n_envs, ...] (or broadcastable) into slot `slot` of s
         x = jnp.broadcast_to(_after(jnp.asarray(x, s.dtype), after), s.shape[:1] + s.shape[2:])
         return jax.lax.dynamic_update_index_in_dim(s, x, slot, axis=1)
     step_discount = jnp.asarray(gamma, jnp.float32) ** state.index.astype(jnp.float32)

@@ -253,8 +253,8 @@ class Trainer:
         epsilon = self._anneal(state, n_rewarded, n_updates)
 
         new_state = state.replace(
-            replay=replay_state, exploiter=exploiter, explorer=explorer, predictor=predictor, staging=staged,
-            env_state=env_state, obs=obs, epsilon=epsilon.astype(jnp.float32),
+            replay=replay_state, exploiter=exploiter, explorer=explorer, predictor=predictor,
+            staging=staged, env_state=env_state, obs=obs, epsilon=epsilon.astype(jnp.float32),
             explorer_calls=state.explorer_calls + n_explorer, n_updates=n_updates, key=key)
         outcome = jnp.where(done, info["outcome"], IN_GAME)
         size = self.buffer.size(replay_state)
