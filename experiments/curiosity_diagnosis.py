@@ -21,7 +21,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from hfojax import curiosity
-from hfojax.actions import KIND_NAMES
+from hfojax.actions import KICK, KIND_NAMES
 from hfojax.cli import parse_override
 from hfojax.config import make_config
 from hfojax.features import KICKABLE
@@ -43,6 +43,7 @@ def report(trainer: Trainer, state, key, samples: int) -> dict:
     n_kinds = trainer.config.n_kinds
     kind = np.asarray(batch["action"][:, :n_kinds]).argmax(axis=1)
     intrinsic = np.asarray(batch["intrinsic"])
+    kickable = np.asarray(batch["obs"])[:, KICKABLE] > 0
     greedy = np.asarray(trainer.nets.actor.apply(state.explorer.actor_params, state.obs))
     return {
         "squared_error": round(float(per_feature.sum()), 3),
@@ -53,7 +54,9 @@ def report(trainer: Trainer, state, key, samples: int) -> dict:
                               for k in range(n_kinds)},
         "explorer_greedy_kinds": {_kind(k): int(c) for k, c in enumerate(
             np.bincount(greedy[:, :n_kinds].argmax(axis=1), minlength=n_kinds))},
-        "kickable_share": round(float((np.asarray(batch["obs"])[:, KICKABLE] > 0).mean()), 5),
+        "kickable_share": round(float(kickable.mean()), 5),
+        "intrinsic_kickable_kick": (round(float(intrinsic[kickable & (kind == KICK)].mean()), 3)
+                                    if (kickable & (kind == KICK)).any() else None),
     }
 
 
@@ -67,8 +70,7 @@ def main():
     parser.add_argument("--set", action="append", default=[], type=parse_override,
                         metavar="FIELD=VALUE")
     args = parser.parse_args()
-    overrides = {"n_envs": 128, "updates_per_iter": 2, **dict(args.set),
-                 "noise": args.noise == "on"}
+    overrides = {**dict(args.set), "noise": args.noise == "on"}
     config = make_config("quick", "ce", **overrides)
     trainer = Trainer(config)
     state = jax.jit(trainer.init)(jax.random.PRNGKey(args.seed))

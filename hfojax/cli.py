@@ -106,12 +106,22 @@ def cmd_evaluate(args) -> int:
     return 0
 
 
+def _default_jobs(n_agents: int) -> int:
+    """One agent per CPU core on a CPU-only machine; one at a time on an accelerator."""
+    import jax
+
+    if jax.default_backend() != "cpu":
+        return 1
+    return max(1, min(n_agents, len(os.sched_getaffinity(0))))
+
+
 def cmd_reproduce(args) -> int:
     from hfojax.reproduce import reproduce
 
     overrides = dict(args.set or [])
+    jobs = args.jobs or _default_jobs(len(args.agents))
     reproduce(args.preset, args.out, rounds=args.rounds, episodes=args.episodes,
-              agents=args.agents, overrides=overrides, devices=args.devices)
+              agents=args.agents, overrides=overrides, devices=args.devices, jobs=jobs)
     return 0
 
 
@@ -186,6 +196,9 @@ def build_parser() -> argparse.ArgumentParser:
                    default=["ddpg", "ce", "ce-rmr", "ddpg-shaped"])
     p.add_argument("--set", action="append", type=parse_override, metavar="FIELD=VALUE")
     p.add_argument("--devices", default=1, metavar="all|N", help="shard the rounds over devices")
+    p.add_argument("--jobs", type=_positive, default=None,
+                   help="agents trained at a time, each in its own process pinned to its "
+                        "share of the CPU cores (default: one per core on a CPU, else 1)")
     p.set_defaults(func=cmd_reproduce)
 
     p = sub.add_parser("render", help="a GIF of a trained exploiter playing")

@@ -115,14 +115,17 @@ PRESETS: dict[str, dict[str, Any]] = {
         n_envs=1, updates_per_iter=1, update_every=10, batch_size=256, replay_capacity=1_000_000,
         tau=1e-4, adam_b1=0.9, reward_scale=1.0, epsilon_schedule="reference",
         train_iters=5_000_000),
-    # A 2-core CPU: small networks, many parallel episodes, a low update-to-data ratio [F].
-    # 5,000 iterations of 1,024 episodes in parallel: 5.1 M steps, about the paper's
-    # 50,000 training episodes per round, with 17,600 updates (after the warm-up).
+    # A 2-core CPU: the prototype's learner [F] (256-256 networks, batch 128, 128 episodes
+    # in parallel, 4 updates per iteration = 1 update per 32 transitions). 20,000
+    # iterations: 2.56 M steps (about 25,000 binary-reward episodes, half the paper's)
+    # and 77,600 updates per round. A 128-128 predictor keeps CE's cost down. 1,024
+    # episodes at 1 update per 256 transitions ran 3x faster, and nothing learned
+    # (RESULTS.md).
     "quick": dict(
-        n_envs=1024, normalized_actions=True, hidden=(128, 128), predictor_hidden=(128, 128),
+        n_envs=128, normalized_actions=True, hidden=(256, 256), predictor_hidden=(128, 128),
         init_std=0.0, lr_actor=1e-4, lr_critic=1e-3, tau=5e-3, batch_size=128,
         replay_capacity=500_000, updates_per_iter=4, warmup_iters=600, epsilon_schedule="paper",
-        epsilon_factor=0.995, explorer_random_rate=1e-4, train_iters=5_000, chunk_iters=1_000,
+        epsilon_factor=0.995, explorer_random_rate=1e-4, train_iters=20_000, chunk_iters=1_000,
         eval_episodes=1000),
 }
 

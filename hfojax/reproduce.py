@@ -13,12 +13,16 @@ from __future__ import annotations
 import csv
 import json
 import os
+import queue
+import subprocess
+import sys
+import threading
 import time
 
 import numpy as np
 
 from hfojax.config import make_config
-from hfojax.runner import METRICS, Run, evaluate_run
+from hfojax.runner import METRICS, Run, RunError, evaluate_run
 
 # Table 1 of the paper: success rate of the 5 rounds, 1000 test episodes each.
 PAPER_TABLE1 = {
@@ -50,23 +54,108 @@ def _series(rows_by_seed, column):
     return x, values
 
 
+def train_agent(preset: str, agent: str, overrides: dict, run_dir: str, rounds: int,
+                devices=1, cpus=None, log=print) -> int:
+    """Train (or resume) one agent's `rounds` seeds into `run_dir`; an exit code.
+
+    `cpus`: pin this process to those CPU numbers first (a `jobs` worker).
+    """
+    if cpus is not None:
+        os.sched_setaffinity(0, cpus)
+    config = make_config(preset, agent, **overrides)
+    log(f"== {LABELS[agent]}: {rounds} rounds, {config.train_iters} iterations x "
+        f"{config.n_envs} episodes in parallel")
+    run = Run(config, run_dir, rounds, seed=0, devices=devices)
+    return run.train(resume=os.path.exists(os.path.join(run_dir, "checkpoint.msgpack")),
+                     log=log)
+
+
+def _pump(stream, agent: str, lines: queue.Queue) -> None:
+    """Queue a worker's lines, each named by its agent (progress lines already are)."""
+    for line in stream:
+        line = line.rstrip()
+        lines.put(line if line.startswith(f"[{agent}]") else f"[{agent}] {line}")
+
+
+def train_in_workers(jobs: int, tasks: list[dict], log=print) -> None:
+    """Run `train_agent(**task)` for every task in its own process, `jobs` at a
+    time, each pinned to its own share of this process's CPUs; their progress
+    lines are logged with the agent's name in front.
+
+    Small networks use only part of XLA's CPU thread pool, so on 2 cores two
+    one-core processes train two agents faster than one process trains them in
+    turn (benchmarks/RESULTS.md, "Agents in parallel").
+    """
+    cpus = sorted(os.sched_getaffinity(0))
+    free = [cpus[k::jobs] for k in range(min(jobs, len(cpus)))]
+    pending, running, lines = list(tasks), {}, queue.Queue()
+    code = ("import json, sys; from hfojax.reproduce import train_agent; "
+            "sys.exit(train_agent(**json.loads(sys.argv[1])))")
+    try:
+        while pending or running:
+            while pending and free:
+                task, group = pending.pop(0), free.pop(0)
+                proc = subprocess.Popen([sys.executable, "-c", code,
+                                         json.dumps({**task, "cpus": group})],
+                                        stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                                        text=True, bufsize=1)
+                pump = threading.Thread(target=_pump, args=(proc.stdout, task["agent"], lines),
+                                        daemon=True)
+                pump.start()
+                running[proc] = (task["agent"], group, pump)
+            try:
+                log(lines.get(timeout=0.5))
+            except queue.Empty:
+                pass
+            for proc in [p for p in running if p.poll() is not None]:
+                agent, group, pump = running.pop(proc)
+                pump.join()
+                while not lines.empty():
+                    log(lines.get())
+                if proc.returncode != 0:
+                    raise RunError(f"training {agent} stopped with exit code {proc.returncode}")
+                free.append(group)
+    except KeyboardInterrupt:
+        raise RunError("interrupted: the workers checkpoint their chunk and stop; run the "
+                       "same command again to resume") from None
+    finally:
+        for proc in running:  # an error or Ctrl-C: SIGTERM, so the others checkpoint and stop
+            proc.terminate()
+        for proc in running:
+            proc.wait()
+
+
+def _check_finished(run_dir: str, agent: str, train_iters: int) -> None:
+    done = max((int(r["iteration"]) for rows in read_metrics(run_dir).values() for r in rows),
+               default=0)
+    if done < train_iters:
+        raise RunError(f"training {agent} stopped at iteration {done} of {train_iters}; "
+                       f"run the same command again to resume")
+
+
 def reproduce(preset: str, out: str, rounds: int = 5, episodes: int = 1000,
               agents=("ddpg", "ce", "ce-rmr", "ddpg-shaped"), overrides=None,
-              log=print, devices=1) -> dict:
+              log=print, devices=1, jobs: int = 1) -> dict:
+    """Train every agent (`jobs` > 1: that many at a time, in worker processes),
+    then test each round and write Table 1 and the figures."""
     os.makedirs(out, exist_ok=True)
     overrides = overrides or {}
-    results = {}
+    tasks = [dict(preset=preset, agent=a, overrides=overrides, run_dir=os.path.join(out, a),
+                  rounds=rounds, devices=devices) for a in agents]
     start = time.perf_counter()
-    for agent in agents:
+    if jobs > 1:
+        # CE agents (a predictor and a second DDPG) cost about twice the others: first.
+        train_in_workers(jobs, sorted(tasks, key=lambda t: not make_config(
+            preset, t["agent"], **overrides).curiosity), log)
+    results = {}
+    for task in tasks:
+        agent, run_dir = task["agent"], task["run_dir"]
         config = make_config(preset, agent, **overrides)
-        run_dir = os.path.join(out, agent)
-        log(f"== {LABELS[agent]}: {rounds} rounds, {config.train_iters} iterations x "
-            f"{config.n_envs} episodes in parallel")
-        run = Run(config, run_dir, rounds, seed=0, devices=devices)
-        resume = os.path.exists(os.path.join(run_dir, "checkpoint.msgpack"))
-        code = run.train(resume=resume)
-        if code != 0:
-            raise RuntimeError(f"training {agent} stopped with exit code {code}")
+        if jobs <= 1:
+            code = train_agent(**task, log=log)
+            if code != 0:
+                raise RunError(f"training {agent} stopped with exit code {code}")
+        _check_finished(run_dir, agent, config.train_iters)
         evaluation = evaluate_run(run_dir, episodes)
         rates = evaluation["success_rate"]
         steps = [s for s, r in zip(evaluation["steps_to_goal"], rates) if r > 0]

@@ -21,6 +21,11 @@ def sets(values):
     return out
 
 
+def metrics_without_wall_time(run_dir):
+    with open(os.path.join(run_dir, METRICS)) as f:
+        return [",".join(r.split(",")[:-1]) for r in f.read().splitlines()]
+
+
 @pytest.fixture(scope="module")
 def trained(tmp_path_factory):
     out = str(tmp_path_factory.mktemp("run") / "ce")
@@ -47,10 +52,7 @@ def test_resume_continues_to_the_same_numbers(trained, tmp_path):
     meta["config"]["train_iters"] = 120
     json.dump(meta, open(cfg_path, "w"))
     assert cli.main(["train", "--resume", trained]) == 0
-    a = open(os.path.join(full, METRICS)).read().splitlines()
-    b = open(os.path.join(trained, METRICS)).read().splitlines()
-    strip = lambda rows: [",".join(r.split(",")[:-1]) for r in rows]  # drop wall_s
-    assert strip(a) == strip(b)
+    assert metrics_without_wall_time(full) == metrics_without_wall_time(trained)
 
 
 def test_resume_refuses_a_changed_config(trained, capsys):
@@ -68,16 +70,36 @@ def test_evaluate_and_render(trained, tmp_path, capsys):
     assert os.path.getsize(gif) > 1000
 
 
-def test_reproduce_one_round(tmp_path):
-    out = str(tmp_path / "repro")
-    tiny = {**TINY, "train_iters": 40}
-    assert cli.main(["reproduce", "--out", out, "--rounds", "1", "--episodes", "10",
-                     *sets(tiny)]) == 0
+REPRODUCE_TINY = ["--rounds", "1", "--episodes", "10", *sets({**TINY, "train_iters": 40})]
+
+
+@pytest.fixture(scope="module")
+def reproduced(tmp_path_factory):
+    out = str(tmp_path_factory.mktemp("repro") / "quick")
+    assert cli.main(["reproduce", "--out", out, "--jobs", "1", *REPRODUCE_TINY]) == 0
+    return out
+
+
+def test_reproduce_one_round(reproduced):
+    out = reproduced
     table = json.load(open(os.path.join(out, "table1.json")))
     assert set(table["agents"]) == {"ddpg", "ce", "ce-rmr", "ddpg-shaped"}
     assert table["agents"]["ce-rmr"]["paper_mean"] == pytest.approx(0.978)
     for name in ("table1.md", "fig4_reward.png", "fig5_curiosity.png", "success_rate.png"):
         assert os.path.getsize(os.path.join(out, name)) > 0
+
+
+def test_reproduce_in_worker_processes_gives_the_same_numbers(reproduced, tmp_path, capsys):
+    out = str(tmp_path / "jobs")
+    assert cli.main(["reproduce", "--out", out, "--jobs", "2", "--agents", "ddpg", "ce",
+                     *REPRODUCE_TINY]) == 0
+    assert "[ce] " in capsys.readouterr().out  # the workers' progress lines, named
+    for agent in ("ddpg", "ce"):
+        assert (metrics_without_wall_time(os.path.join(out, agent))
+                == metrics_without_wall_time(os.path.join(reproduced, agent)))
+    jobs_table = json.load(open(os.path.join(out, "table1.json")))["agents"]
+    table = json.load(open(os.path.join(reproduced, "table1.json")))["agents"]
+    assert jobs_table["ce"]["success_rate"] == table["ce"]["success_rate"]
 
 
 @pytest.mark.parametrize("argv, needle", [
