@@ -7,8 +7,8 @@ and, after every `--iters` iterations, samples the replay and prints
 - the predictor's squared error per feature (the largest ten): what is novel;
 - the stored intrinsic reward by the kind of action taken (dash, turn, kick):
   what the explorer is paid for;
-- the kinds of action the explorer's greedy policy picks now, and how often
-  the replay holds a kickable ball.
+- the kinds of action the explorer's greedy policy picks now, how often the
+  replay holds a kickable ball, and the intrinsic reward of kicks taken then.
 """
 
 from __future__ import annotations
@@ -26,7 +26,6 @@ from hfojax.cli import parse_override
 from hfojax.config import make_config
 from hfojax.features import KICKABLE
 from hfojax.train import Trainer
-
 
 
 def _kind(k: int) -> str:

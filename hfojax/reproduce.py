@@ -140,17 +140,18 @@ def reproduce(preset: str, out: str, rounds: int = 5, episodes: int = 1000,
     then test each round and write Table 1 and the figures."""
     os.makedirs(out, exist_ok=True)
     overrides = overrides or {}
+    configs = {a: make_config(preset, a, **overrides) for a in agents}
     tasks = [dict(preset=preset, agent=a, overrides=overrides, run_dir=os.path.join(out, a),
                   rounds=rounds, devices=devices) for a in agents]
     start = time.perf_counter()
     if jobs > 1:
         # CE agents (a predictor and a second DDPG) cost about twice the others: first.
-        train_in_workers(jobs, sorted(tasks, key=lambda t: not make_config(
-            preset, t["agent"], **overrides).curiosity), log)
+        train_in_workers(jobs, sorted(tasks, key=lambda t: not configs[t["agent"]].curiosity),
+                         log)
     results = {}
     for task in tasks:
         agent, run_dir = task["agent"], task["run_dir"]
-        config = make_config(preset, agent, **overrides)
+        config = configs[agent]
         if jobs <= 1:
             code = train_agent(**task, log=log)
             if code != 0:
