@@ -70,21 +70,18 @@ def _config_from(args):
 
 
 def cmd_train(args) -> int:
-    from hfojax.runner import Run, config_diff, read_config
+    from hfojax.runner import Run, read_config
 
     if args.resume:
         config, seeds, seed = read_config(args.resume)
         if args.set or args.config or args.agent or args.preset:
+            # The run's config with these changes; Run refuses all but train_iters.
             base = {k: v for k, v in dataclasses.asdict(config).items()
                     if k not in ("agent", "preset")}
-            wanted = _config_from(argparse.Namespace(
+            config = _config_from(argparse.Namespace(
                 **{**vars(args), "agent": args.agent or config.agent,
                    "preset": args.preset or config.preset,
                    "set": list(base.items()) + list(args.set or [])}))
-            diff = config_diff(config, wanted)
-            if diff:
-                raise CliError(f"--resume {args.resume}: the config differs from the run's "
-                               f"({'; '.join(diff)})")
         return Run(config, args.resume, seeds, seed, args.devices).train(resume=True)
     if not args.out:
         raise CliError("train needs --out DIR (or --resume DIR)")
@@ -177,7 +174,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seeds", type=_positive, default=1)
     p.add_argument("--seed", type=int, default=0, help="base random seed")
     p.add_argument("--out", metavar="DIR")
-    p.add_argument("--resume", metavar="DIR", help="continue a run from its last checkpoint")
+    p.add_argument("--resume", metavar="DIR", help="continue a run from its last checkpoint; with --set "
+                   "train_iters=N, train it to N iterations")
     p.add_argument("--devices", default=1, metavar="all|N",
                    help="shard the seeds (or, for one seed, the environments) over devices")
     p.set_defaults(func=cmd_train)

@@ -1,7 +1,8 @@
 """Run directories: train N seeds in compiled chunks, write metrics and checkpoints.
 
 A run directory holds
-  config.json   the Config (and hfojax's version); `--resume` refuses another one,
+  config.json   the Config (and hfojax's version); a resume refuses another one,
+                except a new train_iters (to train longer),
   metrics.csv   one row per chunk per seed, written after each chunk,
   checkpoint.msgpack   the whole training state of every seed (replay included),
                 flax serialisation, written atomically (temp file, fsync, rename)
@@ -80,9 +81,15 @@ def read_config(run_dir: str) -> tuple[Config, int, int]:
         raise RunError(f"{path}: bad config ({exc})") from None
 
 
-def config_diff(a: Config, b: Config) -> list[str]:
+# A resumed run may be given more iterations: nothing but the loop's bound reads
+# train_iters, so the longer run equals an uninterrupted one of that length.
+EXTENDABLE = frozenset({"train_iters"})
+
+
+def config_diff(a: Config, b: Config, ignore=frozenset()) -> list[str]:
+    """'field: a -> b' for each field (not in `ignore`) where `b` differs from `a`."""
     da, db = dataclasses.asdict(a), dataclasses.asdict(b)
-    return [f"{k}: {da[k]!r} -> {db[k]!r}" for k in da if da[k] != db[k]]
+    return [f"{k}: {da[k]!r} -> {db[k]!r}" for k in da if da[k] != db[k] and k not in ignore]
 
 
 class Run:
@@ -116,6 +123,18 @@ class Run:
         meta = {"format_version": FORMAT_VERSION, "hfojax": __version__, "seeds": self.seeds,
                 "seed": self.seed, "config": dataclasses.asdict(self.config)}
         atomic_write(os.path.join(self.run_dir, CONFIG), json.dumps(meta, indent=1).encode())
+
+    def check_resumable(self) -> int:
+        """The stored train_iters; RunError unless the run directory holds this
+        config, seeds and base seed. Only `train_iters` may differ (EXTENDABLE)."""
+        stored, seeds, seed = read_config(self.run_dir)
+        diff = config_diff(stored, self.config, ignore=EXTENDABLE)
+        if (seeds, seed) != (self.seeds, self.seed):
+            diff.append(f"seeds, seed: {seeds}, {seed} -> {self.seeds}, {self.seed}")
+        if diff:
+            raise RunError(f"{self.run_dir}: the config differs from the run's "
+                           f"({'; '.join(diff)}); only train_iters may change on resume")
+        return stored.train_iters
 
     def save(self, state, iteration: int, first_goal) -> None:
         blob = serialization.to_bytes({"state": state, "iteration": np.int64(iteration),
@@ -176,7 +195,13 @@ class Run:
         """
         c = self.config
         if resume:
+            stored_iters = self.check_resumable()
             state, it, first_goal = self.load()
+            if c.train_iters != stored_iters:  # training longer: record the new length
+                if c.train_iters < it:
+                    raise RunError(f"Config.train_iters = {c.train_iters}: the run is at "
+                                   f"iteration {it}, it cannot be shortened")
+                self.write_config()
             self.truncate_metrics(it)
             log(f"resuming {self.run_dir} at iteration {it}")
         else:

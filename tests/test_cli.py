@@ -47,12 +47,15 @@ def test_resume_continues_to_the_same_numbers(trained, tmp_path):
     full = str(tmp_path / "full")
     assert cli.main(["train", "--agent", "ce-rmr", "--seeds", "2", "--out", full,
                      *sets(longer)]) == 0
-    cfg_path = os.path.join(trained, "config.json")
-    meta = json.load(open(cfg_path))
-    meta["config"]["train_iters"] = 120
-    json.dump(meta, open(cfg_path, "w"))
-    assert cli.main(["train", "--resume", trained]) == 0
+    assert cli.main(["train", "--resume", trained, "--set", "train_iters=120"]) == 0
     assert metrics_without_wall_time(full) == metrics_without_wall_time(trained)
+    assert json.load(open(os.path.join(trained, "config.json")))["config"]["train_iters"] == 120
+
+
+def test_resume_refuses_to_shorten_a_run(trained, capsys):
+    assert cli.main(["train", "--resume", trained, "--set", "train_iters=40"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "cannot be shortened" in err and len(err.splitlines()) == 1
 
 
 def test_resume_refuses_a_changed_config(trained, capsys):
@@ -100,6 +103,13 @@ def test_reproduce_in_worker_processes_gives_the_same_numbers(reproduced, tmp_pa
     jobs_table = json.load(open(os.path.join(out, "table1.json")))["agents"]
     table = json.load(open(os.path.join(reproduced, "table1.json")))["agents"]
     assert jobs_table["ce"]["success_rate"] == table["ce"]["success_rate"]
+
+
+def test_reproduce_refuses_a_run_directory_of_another_config(reproduced, capsys):
+    assert cli.main(["reproduce", "--out", reproduced, "--jobs", "1", "--agents", "ddpg",
+                     *REPRODUCE_TINY, "--set", "batch_size=32"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "batch_size: 16 -> 32" in err and len(err.splitlines()) == 1
 
 
 @pytest.mark.parametrize("argv, needle", [
