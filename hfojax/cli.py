@@ -174,8 +174,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seeds", type=_positive, default=1)
     p.add_argument("--seed", type=int, default=0, help="base random seed")
     p.add_argument("--out", metavar="DIR")
-    p.add_argument("--resume", metavar="DIR", help="continue a run from its last checkpoint; with --set "
-                   "train_iters=N, train it to N iterations")
+    p.add_argument("--resume", metavar="DIR",
+                   help="continue a run from its last checkpoint; with --set train_iters=N, "
+                        "train it to N iterations")
     p.add_argument("--devices", default=1, metavar="all|N",
                    help="shard the seeds (or, for one seed, the environments) over devices")
     p.set_defaults(func=cmd_train)

@@ -22,7 +22,7 @@ import time
 import numpy as np
 
 from hfojax.config import make_config
-from hfojax.runner import METRICS, Run, RunError, evaluate_run
+from hfojax.runner import CHECKPOINT, METRICS, Run, RunError, evaluate_run
 
 # Table 1 of the paper: success rate of the 5 rounds, 1000 test episodes each.
 PAPER_TABLE1 = {
@@ -66,7 +66,7 @@ def train_agent(preset: str, agent: str, overrides: dict, run_dir: str, rounds: 
     log(f"== {LABELS[agent]}: {rounds} rounds, {config.train_iters} iterations x "
         f"{config.n_envs} episodes in parallel")
     run = Run(config, run_dir, rounds, seed=0, devices=devices)
-    return run.train(resume=os.path.exists(os.path.join(run_dir, "checkpoint.msgpack")),
+    return run.train(resume=os.path.exists(os.path.join(run_dir, CHECKPOINT)),
                      log=log)
 
 
