@@ -1,6 +1,7 @@
 """The `hfojax` command end to end on a tiny config, and its one-line errors."""
 
 import contextlib
+import importlib.util
 import json
 import os
 
@@ -71,6 +72,29 @@ def test_evaluate_and_render(trained, tmp_path, capsys):
     gif = str(tmp_path / "agent.gif")
     assert cli.main(["render", trained, "--episodes", "1", "--out", gif]) == 0
     assert os.path.getsize(gif) > 1000
+
+
+def _experiment(name):
+    path = os.path.join(os.path.dirname(__file__), "..", "experiments", f"{name}.py")
+    spec = importlib.util.spec_from_file_location(name, path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_exploiter_diagnosis_reads_a_run(trained, capsys):
+    lines = _experiment("exploiter_diagnosis").main([trained, "--seeds", "1", "--episodes", "4"])
+    assert [line["seed"] for line in lines] == [1]
+    line = json.loads(capsys.readouterr().out.strip())
+    assert line == lines[0]
+    assert line["replay_size"] > 0 and 0.0 <= line["positive_share"] <= 1.0
+    assert sum(line["greedy_kinds_on_replay"].values()) == min(line["replay_size"], 4096)
+    assert 4 <= sum(line["greedy_kinds"].values()) <= 4 * 31  # 4 episodes of at most 31 steps
+    assert 0.0 <= line["goal_rate"] <= 1.0
+    with pytest.raises(SystemExit) as exit_info:
+        _experiment("exploiter_diagnosis").main([trained, "--seeds", "2"])
+    assert exit_info.value.code == 2
+    assert "--seeds: 2 is not in [0, 1]" in capsys.readouterr().err
 
 
 REPRODUCE_TINY = ["--rounds", "1", "--episodes", "10", *sets({**TINY, "train_iters": 40})]
