@@ -77,6 +77,9 @@ class Config:
     explorer_random_rate: float = 3e-5  # [R]
     explorer_random_floor: float = 0.1  # [R]
     intrinsic_fresh: bool = False  # [R] stored at collection; True: recomputed when sampled
+    # [P][R] every episode end stops the intrinsic return. False: non-episodic, as Burda et al.
+    # 2018 (RND, sec. 2.3) argue: the explorer bootstraps through episode ends (pure TD, beta 0)
+    explorer_episodic: bool = True
     # --- run length and evaluation ---
     train_iters: int = 78_125  # [P] ~50,000 episodes of ~100 steps at 64 envs
     chunk_iters: int = 2_000  # iterations per compiled chunk (host writes metrics between)
@@ -192,7 +195,7 @@ def _check(cfg: Config) -> Config:
         fail("n_envs", f"must be <= replay_capacity ({cfg.replay_capacity})")
     for name in ("curiosity", "rmr", "noise", "terminal_on_timeout", "predict_delta",
                  "normalized_actions",
-                 "explorer_random", "intrinsic_fresh"):
+                 "explorer_random", "intrinsic_fresh", "explorer_episodic"):
         if not isinstance(getattr(cfg, name), bool):
             fail(name, "must be true or false")
     return cfg

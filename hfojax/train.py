@@ -17,7 +17,11 @@ One iteration (`Trainer.iteration`), read top to bottom:
 5. anneal epsilon;
 6. `updates_per_iter` rounds of exploiter DDPG, explorer DDPG and predictor
    updates on replay batches, every `update_every` iterations once learning
-   has started (after `warmup_iters`, and once the replay holds a batch).
+   has started (after `warmup_iters`, and once the replay holds a batch). The
+   explorer learns the intrinsic return of its episode [P][R], or, with
+   `explorer_episodic=False`, a non-episodic one that bootstraps through
+   episode ends (Burda et al. 2018, sec. 2.3): a goal then no longer ends the
+   explorer's stream of curiosity reward.
 
 Conditions 4 and 6 depend only on the iteration number, which is the same for
 every seed, so they stay real branches under `jax.vmap` (no copy of the replay).
@@ -27,6 +31,7 @@ of iterations so a host loop can write them between compiled chunks.
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import math
 from functools import partial
@@ -113,6 +118,10 @@ class Trainer:
                                self.window + math.ceil(c.batch_size / c.n_envs))
         self._agent_update = partial(ddpg.update, actor=self.nets.actor, critic=self.nets.critic,
                                      hyper=self.hyper)
+        # A non-episodic intrinsic return runs across episodes, so it has no Monte Carlo
+        # return to mix in: the explorer's target is pure TD.
+        self._explorer_update = self._agent_update if c.explorer_episodic else partial(
+            self._agent_update, hyper=dataclasses.replace(self.hyper, beta=0.0))
 
     # --- state -------------------------------------------------------------
     def _example_transition(self):
@@ -190,8 +199,10 @@ class Trainer:
                 intrinsic = curiosity.intrinsic_reward(
                     predictor.params, batch["obs"], batch["action"], batch["next_obs"],
                     batch["reward"], predictor=self.nets.predictor)
-            explorer, me = self._agent_update(explorer, batch, intrinsic, batch["mc_return_int"],
-                                              self.lo, self.hi)
+            explorer_batch = batch if c.explorer_episodic else {
+                **batch, "terminal": jnp.zeros_like(batch["terminal"])}
+            explorer, me = self._explorer_update(explorer, explorer_batch, intrinsic,
+                                                 batch["mc_return_int"], self.lo, self.hi)
             predictor, pred_loss = curiosity.predictor_update(
                 predictor, batch, batch["reward"], predictor=self.nets.predictor,
                 hyper=self.pred_hyper)

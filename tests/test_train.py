@@ -127,3 +127,30 @@ def test_rnd_novelty_agent_trains_with_finite_losses():
     updated = np.asarray(metrics["updated"])
     assert updated.sum() > 0 and bool(np.all(metrics["finite"]))
     assert float(np.asarray(metrics["intrinsic_mean"]).mean()) > 0.0
+
+
+def test_non_episodic_explorer_bootstraps_through_episode_ends():
+    """explorer_episodic=False: the explorer's update sees no terminal and no
+    Monte Carlo term (beta 0: any stored return gives the same update); the
+    exploiter's is unchanged."""
+    cfg = make_config("quick", "ce", **{**TINY, "explorer_episodic": False, "batch_size": 256})
+    trainer = train_lib.Trainer(cfg)
+    state, _ = jax.jit(trainer.run, static_argnums=2)(
+        trainer.init(jax.random.PRNGKey(2)), jnp.int32(0), 100)
+    key = jax.random.PRNGKey(4)
+    agents = (state.exploiter, state.explorer, state.predictor, state.replay)
+    (exploiter, explorer, _, _), _ = trainer._update_round(agents, key)
+    batch = trainer.buffer.sample(state.replay, key, cfg.batch_size)
+    assert float(batch["terminal"].sum()) > 0
+    hyper = train_lib.ddpg.DDPGHyper(**{**vars(trainer.hyper), "beta": 0.0})
+    expected, _ = train_lib.ddpg.update(
+        state.explorer, {**batch, "terminal": jnp.zeros_like(batch["terminal"])},
+        batch["intrinsic"], jnp.zeros_like(batch["intrinsic"]), trainer.lo, trainer.hi,
+        actor=trainer.nets.actor, critic=trainer.nets.critic, hyper=hyper)
+    for a, b in zip(jax.tree.leaves(explorer), jax.tree.leaves(expected)):
+        np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-7)
+    episodic, _ = train_lib.ddpg.update(
+        state.exploiter, batch, batch["reward"], batch["mc_return"], trainer.lo, trainer.hi,
+        actor=trainer.nets.actor, critic=trainer.nets.critic, hyper=trainer.hyper)
+    for a, b in zip(jax.tree.leaves(exploiter), jax.tree.leaves(episodic)):
+        np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-7)
