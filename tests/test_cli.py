@@ -91,6 +91,7 @@ def test_exploiter_diagnosis_reads_a_run(trained, capsys):
     assert sum(line["greedy_kinds_on_replay"].values()) == min(line["replay_size"], 4096)
     assert 4 <= sum(line["greedy_kinds"].values()) <= 4 * 31  # 4 episodes of at most 31 steps
     assert 0.0 <= line["goal_rate"] <= 1.0
+    assert set(line["explorer_in_episode"]) == {"intrinsic", "intrinsic_return", "q"}
     with pytest.raises(SystemExit) as exit_info:
         _experiment("exploiter_diagnosis").main([trained, "--seeds", "2"])
     assert exit_info.value.code == 2
