@@ -1,7 +1,6 @@
 """The `hfojax` command end to end on a tiny config, and its one-line errors."""
 
 import contextlib
-import importlib.util
 import json
 import os
 
@@ -9,6 +8,7 @@ import pytest
 
 from hfojax import cli
 from hfojax.runner import CHECKPOINT, METRICS
+from scripts import load_script
 
 TINY = {"n_envs": 8, "hidden": [16], "predictor_hidden": [16], "batch_size": 16,
         "replay_capacity": 2000, "frames_per_trial": 30, "untouched_time": 20,
@@ -74,16 +74,9 @@ def test_evaluate_and_render(trained, tmp_path, capsys):
     assert os.path.getsize(gif) > 1000
 
 
-def _experiment(name):
-    path = os.path.join(os.path.dirname(__file__), "..", "experiments", f"{name}.py")
-    spec = importlib.util.spec_from_file_location(name, path)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
 def test_exploiter_diagnosis_reads_a_run(trained, capsys):
-    lines = _experiment("exploiter_diagnosis").main([trained, "--seeds", "1", "--episodes", "4"])
+    diagnosis = load_script("experiments/exploiter_diagnosis.py")
+    lines = diagnosis.main([trained, "--seeds", "1", "--episodes", "4"])
     assert [line["seed"] for line in lines] == [1]
     line = json.loads(capsys.readouterr().out.strip())
     assert line == lines[0]
@@ -93,7 +86,7 @@ def test_exploiter_diagnosis_reads_a_run(trained, capsys):
     assert 0.0 <= line["goal_rate"] <= 1.0
     assert set(line["explorer_in_episode"]) == {"intrinsic", "intrinsic_return", "q"}
     with pytest.raises(SystemExit) as exit_info:
-        _experiment("exploiter_diagnosis").main([trained, "--seeds", "2"])
+        diagnosis.main([trained, "--seeds", "2"])
     assert exit_info.value.code == 2
     assert "--seeds: 2 is not in [0, 1]" in capsys.readouterr().err
 

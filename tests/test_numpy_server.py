@@ -2,10 +2,6 @@
 comparison is honest): same physics on a fixed command sequence, same
 features, referee, rewards and library rewrite over whole episodes."""
 
-import importlib.util
-import inspect
-import os
-import sys
 
 import jax
 import jax.numpy as jnp
@@ -14,27 +10,10 @@ import pytest
 
 from hfojax import HFOEnv, actions, make_params, physics, referee
 from hfojax.params import REWARD_HAND_CRAFTED
+from scripts import load_script, two_arg
 
-ROOT = os.path.join(os.path.dirname(__file__), "..")
-
-
-def _load(name, relpath):
-    spec = importlib.util.spec_from_file_location(name, os.path.join(ROOT, relpath))
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[name] = module  # dataclasses look their module up
-    spec.loader.exec_module(module)
-    return module
-
-
-def two_arg(policy):
-    """`policy(key, obs)` from an experiment's (key, obs) or (policy_params, key, obs) policy."""
-    if len(inspect.signature(policy).parameters) == 3:
-        return lambda key, obs: policy(None, key, obs)
-    return policy
-
-
-ns = _load("numpy_server", "benchmarks/numpy_server.py")
-scripted = _load("scripted_agent", "experiments/scripted_agent.py")
+ns = load_script("benchmarks/numpy_server.py")
+scripted = load_script("experiments/scripted_agent.py")
 
 D, T, K, X = physics.DASH, physics.TURN, physics.KICK, physics.TACKLE
 # (kind, power, direction): chase and kick the ball, back-dash, side-dash, a

@@ -1,8 +1,5 @@
 """hfojax.render: a PNG of a state, a GIF of an episode, the monitor's y-flip."""
 
-import importlib.util
-import inspect
-import os
 
 import jax
 import numpy as np
@@ -13,26 +10,15 @@ pytest.importorskip("PIL")
 
 from hfojax import HFOEnv, make_params, physics, referee  # noqa: E402
 from hfojax.render import record_episode, render_episode, render_state  # noqa: E402
+from scripts import load_script, two_arg  # noqa: E402
 
-ROOT = os.path.join(os.path.dirname(__file__), "..")
 PARAMS = make_params()
 ENV = HFOEnv(3)
 
 
-def _scripted_policy():
-    """experiments/scripted_agent.py's policy as `policy(key, obs)` (it may take
-    (policy_params, key, obs), hfojax.rollout's convention)."""
-    spec = importlib.util.spec_from_file_location(
-        "scripted_agent_for_render", os.path.join(ROOT, "experiments", "scripted_agent.py"))
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    policy = module.policy
-    if len(inspect.signature(policy).parameters) == 3:
-        return lambda key, obs: policy(None, key, obs)
-    return policy
-
-
-SCRIPTED = _scripted_policy()  # one object: record_episode compiles once for all tests
+# experiments/scripted_agent.py's policy as `policy(key, obs)`; one object, so that
+# record_episode compiles once for all tests
+SCRIPTED = two_arg(load_script("experiments/scripted_agent.py").policy)
 MAX_STEPS = 120
 
 
