@@ -127,11 +127,11 @@ def cmd_render(args) -> int:
     import numpy as np
 
     from hfojax import render
-    from hfojax.runner import Run, read_config
+    from hfojax.runner import Run
     from hfojax.train import to_env_action
 
-    config, seeds, seed = read_config(args.run_dir)
-    run = Run(config, args.run_dir, seeds, seed)
+    run = Run.open(args.run_dir)
+    config = run.config
     state, _, _ = run.load()
     trainer = run.trainer
     actor_params = jax.tree.map(lambda x: x[args.seed_index], state.exploiter.actor_params)

@@ -103,6 +103,12 @@ class Run:
                               static_argnums=2, donate_argnums=0)
         self._replay_mean_return = jax.jit(jax.vmap(self.trainer.replay_mean_return))
 
+    @classmethod
+    def open(cls, run_dir: str) -> "Run":
+        """The Run of an existing run directory, as its config.json describes it."""
+        config, seeds, seed = read_config(run_dir)
+        return cls(config, run_dir, seeds, seed)
+
     # --- state and files ----------------------------------------------------
     def keys(self):
         return jax.random.split(jax.random.PRNGKey(self.seed), self.seeds)
@@ -327,11 +333,10 @@ def _fmt_time(seconds: float) -> str:
 
 def evaluate_run(run_dir: str, episodes: int, seed: int = 1234) -> dict:
     """Greedy test episodes of every seed's exploiter; writes evaluation.json."""
-    config, seeds, base = read_config(run_dir)
-    run = Run(config, run_dir, seeds, base)
+    run = Run.open(run_dir)
     state, it, first_goal = run.load()
     per_seed = []
-    for s in range(seeds):
+    for s in range(run.seeds):
         actor_params = jax.tree.map(lambda x: x[s], state.exploiter.actor_params)
         per_seed.append(run.trainer.evaluate(actor_params, jax.random.PRNGKey(seed + s),
                                              episodes))
