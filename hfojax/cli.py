@@ -97,9 +97,11 @@ def cmd_train(args) -> int:
 def cmd_evaluate(args) -> int:
     from hfojax.runner import evaluate_run
 
-    result = evaluate_run(args.run_dir, args.episodes)
+    result = evaluate_run(args.run_dir, args.episodes, model=args.model)
+    selected = result.get("selected_iteration")
     for s, (rate, steps) in enumerate(zip(result["success_rate"], result["steps_to_goal"])):
-        print(f"seed {s}: success rate {rate:.3f}  steps to goal {steps:.1f}")
+        kept = f"  (kept at iteration {selected[s]})" if selected else ""
+        print(f"seed {s}: success rate {rate:.3f}  steps to goal {steps:.1f}{kept}")
     return 0
 
 
@@ -131,6 +133,8 @@ def cmd_render(args) -> int:
     from hfojax.train import to_env_action
 
     run = Run.open(args.run_dir)
+    if not 0 <= args.seed_index < run.seeds:
+        raise CliError(f"--seed-index {args.seed_index} is not in [0, {run.seeds - 1}]")
     config = run.config
     state, _, _ = run.load()
     trainer = run.trainer
@@ -184,6 +188,9 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("evaluate", help="greedy test episodes of a run's exploiters")
     p.add_argument("run_dir")
     p.add_argument("--episodes", type=_positive, default=1000)
+    p.add_argument("--model", choices=["last", "best"], default="last",
+                   help="the last exploiter (the checkpoint's) or the best that selection "
+                        "kept (Config.select_episodes > 0)")
     p.set_defaults(func=cmd_evaluate)
 
     p = sub.add_parser("reproduce", help="the paper's Table 1 and figures")

@@ -84,6 +84,9 @@ class Config:
     train_iters: int = 78_125  # [P] ~50,000 episodes of ~100 steps at 64 envs
     chunk_iters: int = 2_000  # iterations per compiled chunk (host writes metrics between)
     eval_episodes: int = 1000  # [P] 1000 test episodes
+    # [R] after every chunk, greedy episodes per seed that pick the exploiter kept as the
+    # best (the reference code: 200 every 500 episodes); 0: off, only the last is kept
+    select_episodes: int = 0
 
     def to_json(self) -> str:
         return json.dumps(dataclasses.asdict(self), indent=1, sort_keys=True)
@@ -113,23 +116,25 @@ AGENTS: dict[str, dict[str, Any]] = {
 PRESETS: dict[str, dict[str, Any]] = {
     # The paper's text: its networks and settings; 64 parallel episodes so a GPU is busy.
     "paper": dict(n_envs=64, updates_per_iter=64, epsilon_schedule="paper"),
-    # The authors' code: one episode at a time, 0.1 updates per step, batch 256.
+    # The authors' code: one episode at a time, 0.1 updates per step, batch 256, and the
+    # best of 200 greedy episodes after every chunk of 50,000 steps (about 500 episodes).
     "reference": dict(
         n_envs=1, updates_per_iter=1, update_every=10, batch_size=256, replay_capacity=1_000_000,
         tau=1e-4, adam_b1=0.9, reward_scale=1.0, epsilon_schedule="reference",
-        train_iters=5_000_000),
+        train_iters=5_000_000, chunk_iters=50_000, select_episodes=200),
     # A 2-core CPU: the prototype's learner [F] (256-256 networks, batch 128, 128 episodes
     # in parallel, 4 updates per iteration = 1 update per 32 transitions). 20,000
     # iterations: 2.56 M steps (about 25,000 binary-reward episodes, half the paper's)
     # and 77,600 updates per round. A 128-128 predictor keeps CE's cost down. 1,024
     # episodes at 1 update per 256 transitions ran 3x faster, and nothing learned
-    # (RESULTS.md).
+    # (RESULTS.md). The reference code's selection (200 greedy episodes) after every chunk
+    # keeps a best exploiter beside the last; `hfojax reproduce` tests both.
     "quick": dict(
         n_envs=128, normalized_actions=True, hidden=(256, 256), predictor_hidden=(128, 128),
         init_std=0.0, lr_actor=1e-4, lr_critic=1e-3, tau=5e-3, batch_size=128,
         replay_capacity=500_000, updates_per_iter=4, warmup_iters=600, epsilon_schedule="paper",
         epsilon_factor=0.995, explorer_random_rate=1e-4, train_iters=20_000, chunk_iters=1_000,
-        eval_episodes=1000),
+        eval_episodes=1000, select_episodes=200),
 }
 
 def _check(cfg: Config) -> Config:
@@ -157,7 +162,7 @@ def _check(cfg: Config) -> Config:
         v = getattr(cfg, name)
         if not isinstance(v, int) or isinstance(v, bool) or v < 1:
             fail(name, "must be an integer >= 1")
-    for name in ("updates_per_iter", "warmup_iters"):
+    for name in ("updates_per_iter", "warmup_iters", "select_episodes"):
         v = getattr(cfg, name)
         if not isinstance(v, int) or isinstance(v, bool) or v < 0:
             fail(name, "must be an integer >= 0")
@@ -221,7 +226,11 @@ def make_config(preset: str = "quick", agent: str = "ce-rmr", **overrides: Any) 
 
 
 def from_dict(values: dict[str, Any]) -> Config:
-    """A config from `to_json`'s dict (e.g. a run directory's config.json), validated."""
-    values = dict(values)
+    """A config from `to_json`'s dict (e.g. a run directory's config.json), validated.
+
+    A field the dict lacks (a run made before the field existed) takes Config's
+    default, not the preset's: the defaults keep the behaviour of older runs.
+    """
+    values = {**{k: f.default for k, f in FIELDS.items() if k not in values}, **values}
     preset, agent = values.pop("preset", "quick"), values.pop("agent", "ce-rmr")
     return make_config(preset, agent, **values)

@@ -3,7 +3,9 @@
 Each agent of Table 1 (binary reward: DDPG, DDPG + CE, DDPG + CE + RMR) and
 DDPG with the hand-crafted reward is trained for `rounds` rounds (independent
 seeds, one vmapped program per agent), then each round's exploiter plays
-`episodes` greedy test episodes. Writes, under the output directory, one run
+`episodes` greedy test episodes; with `select_episodes` > 0 (the `quick`
+preset) the best exploiter that selection kept plays the same test episodes
+too (the reference code's protocol). Writes, under the output directory, one run
 directory per agent, `table1.md`, `table1.json`, and the figures
 `fig4_reward.png`, `fig5_curiosity.png` and `success_rate.png`.
 """
@@ -159,17 +161,23 @@ def reproduce(preset: str, out: str, rounds: int = 5, episodes: int = 1000,
         _check_finished(run_dir, agent, config.train_iters)
         evaluation = evaluate_run(run_dir, episodes)
         rates = evaluation["success_rate"]
-        steps = [s for s, r in zip(evaluation["steps_to_goal"], rates) if r > 0]
         results[agent] = {
-            "label": LABELS[agent], "success_rate": rates, "mean": float(np.mean(rates)),
-            "steps_to_goal": float(np.mean(steps)) if steps else None,
+            "label": LABELS[agent], **_tested(evaluation),
             "paper": PAPER_TABLE1.get(agent),
             "paper_mean": float(np.mean(PAPER_TABLE1[agent])) if agent in PAPER_TABLE1 else None,
             "first_goal_iteration": evaluation["first_goal_iteration"],
             "train_env_steps": config.train_iters * config.n_envs,
         }
-        log(f"   success per round {np.round(rates, 3).tolist()}  mean {np.mean(rates):.3f}  "
-            f"({time.perf_counter() - start:.0f} s so far)")
+        if config.select_episodes:
+            best = evaluate_run(run_dir, episodes, model="best")
+            results[agent]["best"] = {
+                **_tested(best), "selected_iteration": best["selected_iteration"],
+                "selection_success": best["selection_success"],
+                "selection_episodes": best["selection_episodes"]}
+        log(f"   success per round {np.round(rates, 3).tolist()}  mean {np.mean(rates):.3f}"
+            + (f"; best kept {np.round(results[agent]['best']['success_rate'], 3).tolist()}  "
+               f"mean {results[agent]['best']['mean']:.3f}" if config.select_episodes else "")
+            + f"  ({time.perf_counter() - start:.0f} s so far)")
     wall = time.perf_counter() - start
     summary = {"preset": preset, "rounds": rounds, "test_episodes": episodes,
                "wall_s": round(wall, 1), "agents": results}
@@ -182,18 +190,38 @@ def reproduce(preset: str, out: str, rounds: int = 5, episodes: int = 1000,
     return summary
 
 
+def _tested(evaluation: dict) -> dict:
+    """Success per round, its mean, and the mean steps to goal over rounds that scored."""
+    rates = evaluation["success_rate"]
+    steps = [s for s, r in zip(evaluation["steps_to_goal"], rates) if r > 0]
+    return {"success_rate": rates, "mean": float(np.mean(rates)),
+            "steps_to_goal": float(np.mean(steps)) if steps else None}
+
+
 def table_markdown(summary: dict) -> str:
+    """Table 1: the last exploiter of each round and, where selection kept one, the best."""
+    kept = any("best" in r for r in summary["agents"].values())
     lines = [f"Table 1 (preset `{summary['preset']}`, {summary['rounds']} rounds, "
              f"{summary['test_episodes']} test episodes each; wall time "
              f"{summary['wall_s'] / 60:.1f} min)", "",
-             "| agent | success rate per round | mean | steps to goal | paper per round | "
-             "paper mean |", "|---|---|---|---|---|---|"]
-    for agent, r in summary["agents"].items():
+             "| agent | model | success rate per round | mean | steps to goal | paper per round | "
+             "paper mean |", "|---|---|---|---|---|---|---|"]
+
+    def row(label, model, r, paper, paper_mean):
+        steps = f"{r['steps_to_goal']:.1f}" if r["steps_to_goal"] is not None else "-"
+        return (f"| {label} | {model} | {' '.join(f'{v:.3f}' for v in r['success_rate'])} | "
+                f"{r['mean']:.3f} | {steps} | {paper} | {paper_mean} |")
+
+    for r in summary["agents"].values():
         paper = " ".join(f"{v:.3f}" for v in r["paper"]) if r["paper"] else PAPER_SHAPED
         paper_mean = f"{r['paper_mean']:.3f}" if r["paper_mean"] is not None else ""
-        steps = f"{r['steps_to_goal']:.1f}" if r["steps_to_goal"] is not None else "-"
-        lines.append(f"| {r['label']} | {' '.join(f'{v:.3f}' for v in r['success_rate'])} | "
-                     f"{r['mean']:.3f} | {steps} | {paper} | {paper_mean} |")
+        lines.append(row(r["label"], "last", r, paper, paper_mean))
+        if "best" in r:
+            lines.append(row("", "best kept", r["best"], "", ""))
+    if kept:
+        lines += ["", "last: the exploiter at the end of training (the paper's text). best kept: "
+                  "the one that scored most in the selection episodes after each chunk (the "
+                  "reference code's protocol), tested on the same test episodes."]
     return "\n".join(lines) + "\n"
 
 

@@ -7,10 +7,14 @@ A run directory holds
   checkpoint.msgpack   the whole training state of every seed (replay included),
                 flax serialisation, written atomically (temp file, fsync, rename)
                 after the metrics of the same chunk,
-  evaluation.json      written by `evaluate`.
+  best.msgpack  with `select_episodes` > 0: each seed's best exploiter actor so far,
+                its selection success and iteration, written (atomically) after
+                every chunk's selection episodes, before that chunk's checkpoint,
+  evaluation.json      written by `evaluate` (evaluation_best.json: `--model best`).
 A run stopped at any moment leaves the last complete checkpoint; on resume the
 metrics rows after it are dropped, so the run continues to the same numbers as
-an uninterrupted one (the chunk function is deterministic given its state).
+an uninterrupted one (the chunk function is deterministic given its state). best.msgpack may be one
+chunk ahead of the checkpoint; replaying that chunk selects the same actor again.
 """
 
 from __future__ import annotations
@@ -31,17 +35,21 @@ from flax import serialization
 
 from hfojax import __version__, sharding
 from hfojax.config import Config, from_dict
-from hfojax.train import Trainer
+from hfojax.referee import GOAL
+from hfojax.train import Trainer, evaluation_rollout
 
-CONFIG, METRICS, CHECKPOINT, EVALUATION = (
-    "config.json", "metrics.csv", "checkpoint.msgpack", "evaluation.json")
+CONFIG, METRICS, CHECKPOINT, BEST = (
+    "config.json", "metrics.csv", "checkpoint.msgpack", "best.msgpack")
+EVALUATION = {"last": "evaluation.json", "best": "evaluation_best.json"}
 FORMAT_VERSION = 1
+BEST_FIELDS = ("actor_params", "success", "iteration", "last_iteration")
+SELECT_STREAM = 0x5E1EC7  # folded into the base seed: selection keys apart from training's
 
 METRIC_COLUMNS = (
     "seed", "chunk", "iteration", "env_steps", "episodes", "goals", "goal_rate", "outs",
     "timeouts", "kicks", "mean_return", "mean_length", "epsilon", "critic_loss", "actor_loss", "q",
     "explorer_critic_loss", "predictor_loss", "intrinsic_mean", "replay_size",
-    "replay_mean_return", "first_goal_iteration", "wall_s")
+    "replay_mean_return", "select_success", "first_goal_iteration", "wall_s")
 
 
 class RunError(Exception):
@@ -102,6 +110,9 @@ class Run:
         self._chunk = jax.jit(jax.vmap(self.trainer.run, in_axes=(0, None, None)),
                               static_argnums=2, donate_argnums=0)
         self._replay_mean_return = jax.jit(jax.vmap(self.trainer.replay_mean_return))
+        if config.select_episodes:
+            self._select_rollout = jax.jit(jax.vmap(
+                evaluation_rollout(config, config.select_episodes), in_axes=(0, None, 0)))
 
     @classmethod
     def open(cls, run_dir: str) -> "Run":
@@ -112,6 +123,10 @@ class Run:
     # --- state and files ----------------------------------------------------
     def keys(self):
         return jax.random.split(jax.random.PRNGKey(self.seed), self.seeds)
+
+    def state_shapes(self):
+        """ShapeDtypeStructs of every seed's training state (nothing allocated)."""
+        return jax.eval_shape(jax.vmap(self.trainer.init), self.keys())
 
     def fresh_state(self):
         return self.place(jax.jit(jax.vmap(self.trainer.init))(self.keys()))
@@ -142,6 +157,61 @@ class Run:
                            f"({'; '.join(diff)}); only train_iters may change on resume")
         return stored.train_iters
 
+    def fresh_best(self, state) -> dict:
+        """No selection yet: success -1, so the first selection keeps its actor."""
+        return {"actor_params": jax.tree.map(jnp.copy, state.exploiter.actor_params),
+                "success": np.full(self.seeds, -1.0, np.float32),
+                "iteration": np.full(self.seeds, -1, np.int64), "last_iteration": np.int64(0)}
+
+    def select(self, state, iteration: int, best: dict) -> dict:
+        """The reference code's model selection: `select_episodes` greedy episodes per
+        seed (keys from the base seed and the iteration, not the test's); a seed keeps
+        the new actor when it scores at least as often as its best so far (ties: the
+        later, more trained one)."""
+        key = jax.random.fold_in(jax.random.fold_in(jax.random.PRNGKey(self.seed), SELECT_STREAM),
+                                 iteration)
+        counts = self._select_rollout(jax.random.split(key, self.seeds), self.trainer.params,
+                                      state.exploiter.actor_params)
+        success = (np.asarray(counts["outcomes"])[:, GOAL] / self.config.select_episodes
+                   ).astype(np.float32)
+        better = success >= best["success"]
+        keep = jnp.asarray(better)
+        actor_params = jax.tree.map(
+            lambda new, old: jnp.where(keep.reshape((-1,) + (1,) * (new.ndim - 1)), new, old),
+            state.exploiter.actor_params, best["actor_params"])
+        return {"actor_params": actor_params, "success": np.where(better, success, best["success"]),
+                "iteration": np.where(better, iteration, best["iteration"]),
+                "last_iteration": np.int64(iteration), "selected": success}
+
+    def save_best(self, best: dict) -> None:
+        blob = serialization.to_bytes({k: best[k] for k in BEST_FIELDS})
+        atomic_write(os.path.join(self.run_dir, BEST), blob)
+
+    def load_best(self) -> dict:
+        """best.msgpack (each seed's best actor); RunError if the run has none or it is corrupt."""
+        path = os.path.join(self.run_dir, BEST)
+        if not self.config.select_episodes:
+            raise RunError(f"{self.run_dir!r} keeps no best model (Config.select_episodes = 0)")
+        if not os.path.exists(path):
+            raise RunError(f"{self.run_dir!r} has no best model yet ({BEST})")
+        actor = _zeros(self.state_shapes().exploiter.actor_params)
+        target = {"actor_params": actor, "success": np.zeros(self.seeds, np.float32),
+                  "iteration": np.zeros(self.seeds, np.int64), "last_iteration": np.int64(0)}
+        best = self._restore(path, target)
+        best["actor_params"] = jax.tree.map(jnp.asarray, best["actor_params"])
+        return best
+
+    @staticmethod
+    def _restore(path: str, target):
+        try:
+            with open(path, "rb") as f:
+                restored = serialization.from_bytes(target, f.read())
+            jax.tree.map(lambda a, b: _same_shape(a, b), target, restored)
+        except Exception as exc:  # msgpack / structure errors all mean "corrupt"
+            raise RunError(f"{path} is corrupt or truncated ({type(exc).__name__}: "
+                           f"{str(exc)[:120]})") from None
+        return restored
+
     def save(self, state, iteration: int, first_goal) -> None:
         blob = serialization.to_bytes({"state": state, "iteration": np.int64(iteration),
                                        "first_goal": np.asarray(first_goal, np.int64)})
@@ -152,18 +222,9 @@ class Run:
         path = os.path.join(self.run_dir, CHECKPOINT)
         if not os.path.exists(path):
             raise RunError(f"{self.run_dir!r} has no checkpoint yet ({CHECKPOINT})")
-        target = {"state": jax.eval_shape(jax.vmap(self.trainer.init), self.keys()),
-                  "iteration": np.int64(0),
+        target = {"state": _zeros(self.state_shapes()), "iteration": np.int64(0),
                   "first_goal": np.zeros(self.seeds, np.int64)}
-        target = jax.tree.map(lambda s: np.zeros(s.shape, s.dtype)
-                              if isinstance(s, jax.ShapeDtypeStruct) else s, target)
-        try:
-            with open(path, "rb") as f:
-                restored = serialization.from_bytes(target, f.read())
-            jax.tree.map(lambda a, b: _same_shape(a, b), target, restored)
-        except Exception as exc:  # msgpack / structure errors all mean "corrupt"
-            raise RunError(f"{path} is corrupt or truncated ({type(exc).__name__}: "
-                           f"{str(exc)[:120]})") from None
+        restored = self._restore(path, target)
         state = self.place(jax.tree.map(jnp.asarray, restored["state"]))
         return state, int(restored["iteration"]), np.asarray(restored["first_goal"])
 
@@ -210,9 +271,12 @@ class Run:
                 self.write_config()
             self.truncate_metrics(it)
             log(f"resuming {self.run_dir} at iteration {it}")
+            best = (self.load_best() if os.path.exists(os.path.join(self.run_dir, BEST))
+                    else self.fresh_best(state)) if c.select_episodes else None
         else:
             self.write_config()
             state, it, first_goal = self.fresh_state(), 0, np.full(self.seeds, -1, np.int64)
+            best = self.fresh_best(state) if c.select_episodes else None
         stop = {"signal": None}
 
         def handler(signum, _frame):
@@ -233,12 +297,17 @@ class Run:
                     return 3
                 state = new_state
                 metrics["replay_mean_return"] = np.asarray(self._replay_mean_return(state))
+                if best is not None:
+                    best = self.select(state, it + n, best)
+                    metrics["select_success"] = best["selected"]
                 rows, first_goal = _rows(metrics, it, n, c, first_goal,
                                          time.perf_counter() - t0)
                 it += n
                 chunks += 1
                 total_episodes += sum(r["episodes"] for r in rows)
                 self.append_metrics(rows)
+                if best is not None:
+                    self.save_best(best)
                 self.save(state, it, first_goal)
                 log(_progress(c, rows, it, it0, time.perf_counter() - t0, total_episodes))
                 if max_chunks is not None and chunks >= max_chunks:
@@ -258,6 +327,11 @@ def _complete(row: dict) -> bool:
             int(row["iteration"]) >= 0 and float(row["wall_s"]) >= 0
     except ValueError:
         return False
+
+
+def _zeros(shapes):
+    """numpy zeros of a pytree of ShapeDtypeStructs (a restore target)."""
+    return jax.tree.map(lambda s: np.zeros(s.shape, s.dtype), shapes)
 
 
 def _same_shape(a, b):
@@ -309,6 +383,8 @@ def _rows(metrics, start: int, n: int, c: Config, first_goal, wall: float):
             "intrinsic_mean": round(float(np.mean(metrics["intrinsic_mean"][s])), 5),
             "replay_size": int(metrics["replay_size"][s, -1]),
             "replay_mean_return": round(float(metrics["replay_mean_return"][s]), 5),
+            "select_success": (round(float(metrics["select_success"][s]), 4)
+                               if "select_success" in metrics else ""),
             "first_goal_iteration": int(first_goal[s]), "wall_s": round(wall, 1)})
     return rows, first_goal
 
@@ -331,19 +407,31 @@ def _fmt_time(seconds: float) -> str:
         f"{seconds // 60}m{seconds % 60:02d}s"
 
 
-def evaluate_run(run_dir: str, episodes: int, seed: int = 1234) -> dict:
-    """Greedy test episodes of every seed's exploiter; writes evaluation.json."""
+def evaluate_run(run_dir: str, episodes: int, seed: int = 1234, model: str = "last") -> dict:
+    """Greedy test episodes of every seed's exploiter, the last (the checkpoint's) or the
+    best kept by selection (best.msgpack); writes evaluation.json or evaluation_best.json.
+    Both models play the same test episodes' keys, unlike the selection's."""
+    if model not in EVALUATION:
+        raise RunError(f"model {model!r}: choose one of {sorted(EVALUATION)}")
     run = Run.open(run_dir)
-    state, it, first_goal = run.load()
+    if model == "best":
+        best = run.load_best()
+        actors, it = best["actor_params"], int(best["last_iteration"])
+        extra = {"selected_iteration": [int(i) for i in best["iteration"]],
+                 "selection_success": [float(x) for x in best["success"]],
+                 "selection_episodes": run.config.select_episodes}
+    else:
+        state, it, first_goal = run.load()
+        actors = state.exploiter.actor_params
+        extra = {"first_goal_iteration": [int(g) for g in first_goal]}
     per_seed = []
     for s in range(run.seeds):
-        actor_params = jax.tree.map(lambda x: x[s], state.exploiter.actor_params)
+        actor_params = jax.tree.map(lambda x: x[s], actors)
         per_seed.append(run.trainer.evaluate(actor_params, jax.random.PRNGKey(seed + s),
                                              episodes))
-    result = {"iteration": it, "episodes": episodes,
+    result = {"model": model, "iteration": it, "episodes": episodes,
               "success_rate": [r["success_rate"] for r in per_seed],
               "steps_to_goal": [r["steps_to_goal"] for r in per_seed],
-              "shares": [r["shares"] for r in per_seed],
-              "first_goal_iteration": [int(g) for g in first_goal]}
-    atomic_write(os.path.join(run_dir, EVALUATION), json.dumps(result, indent=1).encode())
+              "shares": [r["shares"] for r in per_seed], **extra}
+    atomic_write(os.path.join(run_dir, EVALUATION[model]), json.dumps(result, indent=1).encode())
     return result

@@ -314,7 +314,8 @@ def make_train(config: Config):
 
 
 @functools.lru_cache(maxsize=16)
-def _evaluation_rollout(config: Config, episodes: int):
+def evaluation_rollout(config: Config, episodes: int):
+    """`run(key, env_params, actor_params) -> counts` of `episodes` greedy episodes (rollout)."""
     env = HFOEnv(config.n_kinds)
     actor = make_nets(config, env.action_dim, env.observation_dim).actor
 
@@ -326,6 +327,6 @@ def _evaluation_rollout(config: Config, episodes: int):
 
 def evaluate(actor_params, config: Config, key, episodes: int) -> dict:
     """Greedy exploiter episodes in parallel: success rate, steps to goal, outcome shares."""
-    result = summary(_evaluation_rollout(config, episodes)(key, env_params(config), actor_params))
+    result = summary(evaluation_rollout(config, episodes)(key, env_params(config), actor_params))
     return {"success_rate": result["goal_rate"], "steps_to_goal": result["steps_per_goal"],
             "shares": result["shares"], "episodes": result["episodes"]}

@@ -7,7 +7,7 @@ import os
 import pytest
 
 from hfojax import cli
-from hfojax.runner import CHECKPOINT, METRICS
+from hfojax.runner import BEST, CHECKPOINT, METRICS
 from scripts import load_script
 
 TINY = {"n_envs": 8, "hidden": [16], "predictor_hidden": [16], "batch_size": 16,
@@ -50,6 +50,9 @@ def test_resume_continues_to_the_same_numbers(trained, tmp_path):
                      *sets(longer)]) == 0
     assert cli.main(["train", "--resume", trained, "--set", "train_iters=120"]) == 0
     assert metrics_without_wall_time(full) == metrics_without_wall_time(trained)
+    # the selection's best actors too (the quick preset keeps one per seed)
+    assert open(os.path.join(full, BEST), "rb").read() == open(os.path.join(trained, BEST),
+                                                                "rb").read()
     assert json.load(open(os.path.join(trained, "config.json")))["config"]["train_iters"] == 120
 
 
@@ -69,9 +72,16 @@ def test_evaluate_and_render(trained, tmp_path, capsys):
     assert cli.main(["evaluate", trained, "--episodes", "10"]) == 0
     result = json.load(open(os.path.join(trained, "evaluation.json")))
     assert len(result["success_rate"]) == 2
+    assert cli.main(["evaluate", trained, "--episodes", "10", "--model", "best"]) == 0
+    best = json.load(open(os.path.join(trained, "evaluation_best.json")))
+    assert best["model"] == "best" and len(best["success_rate"]) == 2
+    assert all(i > 0 and i % TINY["chunk_iters"] == 0 for i in best["selected_iteration"])
+    assert "kept at iteration" in capsys.readouterr().out
     gif = str(tmp_path / "agent.gif")
     assert cli.main(["render", trained, "--episodes", "1", "--out", gif]) == 0
     assert os.path.getsize(gif) > 1000
+    assert cli.main(["render", trained, "--seed-index", "2", "--out", gif]) == 2
+    assert "--seed-index 2 is not in [0, 1]" in capsys.readouterr().err
 
 
 def test_exploiter_diagnosis_reads_a_run(trained, capsys):
@@ -106,6 +116,9 @@ def test_reproduce_one_round(reproduced):
     table = json.load(open(os.path.join(out, "table1.json")))
     assert set(table["agents"]) == {"ddpg", "ce", "ce-rmr", "ddpg-shaped"}
     assert table["agents"]["ce-rmr"]["paper_mean"] == pytest.approx(0.978)
+    best = table["agents"]["ce-rmr"]["best"]  # the quick preset's selection
+    assert len(best["success_rate"]) == 1 and best["selected_iteration"] == [40]
+    assert "| best kept |" in open(os.path.join(out, "table1.md")).read()
     for name in ("table1.md", "fig4_reward.png", "fig5_curiosity.png", "success_rate.png"):
         assert os.path.getsize(os.path.join(out, name)) > 0
 
@@ -146,14 +159,26 @@ def test_bad_input_is_one_line_and_non_zero(argv, needle, capsys):
     assert not any("Traceback" in line for line in err)
 
 
-def test_corrupt_checkpoint_is_reported(trained, tmp_path, capsys):
+@pytest.mark.parametrize("name, model", [(CHECKPOINT, "last"), (BEST, "best")])
+def test_corrupt_checkpoint_is_reported(trained, tmp_path, capsys, name, model):
     broken = tmp_path / "broken"
     broken.mkdir()
-    for name in ("config.json", METRICS):
-        (broken / name).write_bytes(open(os.path.join(trained, name), "rb").read())
-    blob = open(os.path.join(trained, CHECKPOINT), "rb").read()
-    (broken / CHECKPOINT).write_bytes(blob[: len(blob) // 2])
-    assert cli.main(["evaluate", str(broken)]) == 2
+    for kept in ("config.json", METRICS):
+        (broken / kept).write_bytes(open(os.path.join(trained, kept), "rb").read())
+    blob = open(os.path.join(trained, name), "rb").read()
+    (broken / name).write_bytes(blob[: len(blob) // 2])
+    assert cli.main(["evaluate", str(broken), "--model", model]) == 2
     err = capsys.readouterr().err.strip()
     assert "corrupt or truncated" in err and len(err.splitlines()) == 1
+
+
+def test_best_model_of_a_run_without_selection_is_an_error(tmp_path, capsys):
+    out = str(tmp_path / "noselect")
+    assert cli.main(["train", "--agent", "ddpg", "--out", out,
+                     *sets({**TINY, "train_iters": 40, "select_episodes": 0})]) == 0
+    assert not os.path.exists(os.path.join(out, BEST))
+    assert cli.main(["evaluate", out, "--episodes", "4", "--model", "best"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "keeps no best model (Config.select_episodes = 0)" in err
+    assert len(err.splitlines()) == 1
 

@@ -24,7 +24,8 @@ import pytest
 from hfojax import cli, ddpg, golden
 from hfojax import train as train_lib
 from hfojax.config import make_config
-from hfojax.runner import (CHECKPOINT, CONFIG, LOSSES, METRIC_COLUMNS, METRICS, Run,
+from hfojax.referee import GOAL
+from hfojax.runner import (BEST, CHECKPOINT, CONFIG, LOSSES, METRIC_COLUMNS, METRICS, Run,
                            read_config)
 
 TINY = {"n_envs": 8, "hidden": [16], "predictor_hidden": [16], "batch_size": 16,
@@ -281,6 +282,7 @@ def no_training(monkeypatch):
     ({"gamma": 2}, "gamma"),
     ({"hidden": "abc"}, "hidden"),
     ({"lr_critic": float("nan")}, "lr_critic"),
+    ({"select_episodes": -1}, "Config.select_episodes = -1: must be an integer >= 0"),
 ])
 def test_bad_config_file_is_one_line_and_writes_nothing(values, needle, tmp_path, capsys,
                                                        no_training):
@@ -333,6 +335,49 @@ def test_preset_and_agent_in_config_are_not_ignored(how, field, value, tmp_path,
     assert (code == 2 and field in capsys.readouterr().err) or trained == [value], (code, trained)
 
 
+# --- model selection (the reference code's best model) -------------------------------
+
+def test_selection_keeps_the_better_actor_and_the_later_on_a_tie(tmp_path):
+    run = Run(tiny_config("ddpg", select_episodes=4), str(tmp_path), 2)
+    state = run.fresh_state()
+    goals = iter([[2, 1], [1, 1]])  # seed 0: 2/4 then 1/4; seed 1: 1/4 twice (a tie)
+
+    def fake_rollout(keys, params, actor_params):
+        outcomes = np.zeros((2, 5), np.int32)
+        outcomes[:, GOAL] = next(goals)
+        return {"outcomes": outcomes}
+
+    run._select_rollout = fake_rollout
+    first = state.exploiter.actor_params
+    best = run.select(state, 40, run.fresh_best(state))
+    later = state.replace(exploiter=state.exploiter.replace(
+        actor_params=jax.tree.map(lambda x: x + 1.0, first)))
+    best = run.select(later, 80, best)
+    assert best["iteration"].tolist() == [40, 80]
+    assert best["success"].tolist() == [0.5, 0.25]
+    assert best["selected"].tolist() == [0.25, 0.25]
+    for kept, old in zip(jax.tree.leaves(best["actor_params"]), jax.tree.leaves(first)):
+        np.testing.assert_array_equal(kept[0], old[0])
+        np.testing.assert_array_equal(kept[1], old[1] + 1.0)
+
+
+def test_best_written_before_a_lost_checkpoint_resumes_to_the_same_best(tmp_path):
+    # A kill between the chunk's best.msgpack and its checkpoint: the resumed run
+    # replays that chunk and keeps the same best as an uninterrupted run.
+    config, quiet = tiny_config("ddpg"), (lambda _: None)
+    full, cut = str(tmp_path / "full"), str(tmp_path / "cut")
+    assert Run(config, full, 2).train(log=quiet) == 0
+    assert Run(config, cut, 2).train(log=quiet, max_chunks=1) == 0
+    first_checkpoint = open(os.path.join(cut, CHECKPOINT), "rb").read()
+    assert Run(config, cut, 2).train(resume=True, log=quiet) == 0
+    with open(os.path.join(cut, CHECKPOINT), "wb") as f:
+        f.write(first_checkpoint)  # best.msgpack is now a chunk ahead of the checkpoint
+    assert Run(config, cut, 2).train(resume=True, log=quiet) == 0
+    assert read_rows(cut) == read_rows(full)
+    assert open(os.path.join(cut, BEST), "rb").read() == open(os.path.join(full, BEST),
+                                                               "rb").read()
+
+
 @pytest.fixture(scope="module")
 def saved_run(tmp_path_factory):
     """A run directory with a real checkpoint (of a fresh state: no training needed)."""
@@ -360,6 +405,18 @@ def copy_run(src, dst, names=(CONFIG, METRICS, CHECKPOINT)):
 
 def test_saved_run_resumes_from_its_checkpoint(saved_run):
     assert checkpoint_iteration(saved_run) == 40
+
+
+def test_a_field_missing_from_an_old_config_json_takes_the_config_default(saved_run, tmp_path):
+    # A run made before `select_episodes` existed kept no best model: it reads as 0,
+    # the Config default, not as the quick preset's 200.
+    run_dir = copy_run(saved_run, str(tmp_path / "old"), names=(CONFIG,))
+    meta = json.load(open(os.path.join(run_dir, CONFIG)))
+    del meta["config"]["select_episodes"]
+    with open(os.path.join(run_dir, CONFIG), "w") as f:
+        json.dump(meta, f)
+    assert read_config(saved_run)[0].select_episodes == 200
+    assert read_config(run_dir)[0].select_episodes == 0
 
 
 def test_resume_refuses_a_foreign_format_version(saved_run, tmp_path, capsys, no_training):
