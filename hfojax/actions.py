@@ -70,6 +70,12 @@ def denormalize(unit: jax.Array, n_kinds: int, dash_power_min: float = 0.0) -> j
     return lo + (jnp.asarray(unit) + 1.0) * (0.5 * (hi - lo))
 
 
+def normalize(flat: jax.Array, n_kinds: int, dash_power_min: float = 0.0) -> jax.Array:
+    """The inverse of `denormalize`: a flat action in physical units to [-1, 1] per entry."""
+    lo, hi = bounds(n_kinds, dash_power_min)
+    return (jnp.asarray(flat) - lo) / (0.5 * (hi - lo)) - 1.0
+
+
 def from_flat(flat: jax.Array, n_kinds: int) -> Action:
     """Map one flat actor output to an Action (argmax over the scores).
 

@@ -31,6 +31,9 @@ class Config:
     # --- agent (AGENTS) ---
     curiosity: bool = True  # [P] Curious Exploration: predictor + explorer
     rmr: bool = True  # [P] Return-based Memory Restoration replay
+    # Not in the paper, a diagnosis: without curiosity, the explorer's share of the steps
+    # (epsilon) plays the scripted agent (hfojax.scripted) instead of uniform random actions
+    scripted_explorer: bool = False
     reward_kind: int = REWARD_BINARY  # [P] binary; hand-crafted: [H]
     reward_scale: float = 5.0  # [P] r = 5 I_goal; [R] 1
     epsilon_schedule: str = "paper"  # [P] x factor per rewarded step; [R] -0.001; [H] linear
@@ -111,6 +114,10 @@ AGENTS: dict[str, dict[str, Any]] = {
     "ce-rnd-rmr": dict(curiosity=True, rmr=True, reward_kind=REWARD_BINARY, novelty="rnd"),
     "ddpg-shaped": dict(curiosity=False, rmr=False, reward_kind=REWARD_HAND_CRAFTED,
                         epsilon_schedule="linear"),
+    # Not in the paper: binary-reward DDPG whose explorer is the scripted agent, epsilon
+    # annealed per goal as CE's: can the exploiter learn from goals it is shown?
+    "ddpg-scripted": dict(curiosity=False, rmr=False, reward_kind=REWARD_BINARY,
+                          scripted_explorer=True, epsilon_schedule="paper"),
 }
 
 PRESETS: dict[str, dict[str, Any]] = {
@@ -194,11 +201,14 @@ def _check(cfg: Config) -> Config:
         v = getattr(cfg, name)
         if not isinstance(v, tuple) or not v or not all(isinstance(h, int) and h >= 1 for h in v):
             fail(name, "must be a non-empty tuple of positive integers")
+    if cfg.scripted_explorer and (cfg.curiosity or cfg.n_kinds != 3):
+        fail("scripted_explorer", "needs curiosity = false (the explorer is the scripted "
+                                  "agent) and n_kinds = 3 (its actions)")
     if cfg.batch_size > cfg.replay_capacity:
         fail("batch_size", f"must be <= replay_capacity ({cfg.replay_capacity})")
     if cfg.n_envs > cfg.replay_capacity:
         fail("n_envs", f"must be <= replay_capacity ({cfg.replay_capacity})")
-    for name in ("curiosity", "rmr", "noise", "terminal_on_timeout", "predict_delta",
+    for name in ("curiosity", "rmr", "scripted_explorer", "noise", "terminal_on_timeout", "predict_delta",
                  "normalized_actions",
                  "explorer_random", "intrinsic_fresh", "explorer_episodic"):
         if not isinstance(getattr(cfg, name), bool):

@@ -325,34 +325,24 @@ def record_episode(env, policy, key, params: EnvParams, max_steps: int | None = 
 def main(argv: Any = None) -> None:
     """Write the docs pictures: `python -m hfojax.render [--out docs] [--seed 0]`."""
     import argparse
-    import importlib.util
-    import inspect
     import os
 
     import jax
 
-    from hfojax import HFOEnv, OUTCOME_NAMES, make_params
+    from hfojax import HFOEnv, OUTCOME_NAMES, make_params, scripted
 
     parser = argparse.ArgumentParser(description=main.__doc__)
     parser.add_argument("--out", default="docs")
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args(argv)
-    here = os.path.dirname(os.path.abspath(__file__))
-    spec = importlib.util.spec_from_file_location(
-        "scripted_agent", os.path.join(here, "..", "experiments", "scripted_agent.py"))
-    scripted = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(scripted)
     params = make_params()
     env = HFOEnv(scripted.N_KINDS)
     os.makedirs(args.out, exist_ok=True)
     _, state = env.reset(jax.random.PRNGKey(args.seed), params)
     render_state(state, params, os.path.join(args.out, "reset_state.png"), dpi=100,
                  title="HFO 1v0: a reset state")
-    # The experiments' policies take (key, obs), or (policy_params, key, obs).
-    takes_params = len(inspect.signature(scripted.policy).parameters) == 3
     states, info = record_episode(env, scripted.policy, jax.random.PRNGKey(args.seed), params,
-                                  return_info=True,
-                                  **({"policy_params": None} if takes_params else {}))
+                                  return_info=True, policy_params=None)
     title = f"scripted agent: {OUTCOME_NAMES[info['outcome']]} after {info['length']} steps"
     render_episode(states, params, os.path.join(args.out, "scripted_agent.gif"), fps=10,
                    title=title)

@@ -35,7 +35,8 @@ PAPER_TABLE1 = {
 # Hausknecht and Stone 2016 (hand-crafted reward): 0.80-1.00 scoring, 104-119 steps.
 PAPER_SHAPED = "0.80-1.00 (Hausknecht and Stone 2016)"
 LABELS = {"ddpg": "DDPG", "ce": "DDPG + CE", "ce-rmr": "DDPG + CE + RMR",
-          "ce-rnd-rmr": "DDPG + CE (RND novelty) + RMR", "ddpg-shaped": "DDPG, hand-crafted reward"}
+          "ce-rnd-rmr": "DDPG + CE (RND novelty) + RMR", "ddpg-shaped": "DDPG, hand-crafted reward",
+          "ddpg-scripted": "DDPG, scripted explorer (a diagnosis)"}
 
 
 def read_metrics(run_dir: str) -> dict[int, list[dict]]:

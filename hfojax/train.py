@@ -7,8 +7,9 @@
 One iteration (`Trainer.iteration`), read top to bottom:
 1. act: per environment, the explorer with probability epsilon (always during
    warm-up), else the exploiter's argmax action [P]; without Curious
-   Exploration the "explorer" is a uniformly random action (epsilon-greedy [H]);
-   the CE explorer itself plays random with probability
+   Exploration the "explorer" is a uniformly random action (epsilon-greedy [H]),
+   or, with `scripted_explorer` (a diagnosis, not in the paper), the scripted
+   agent; the CE explorer itself plays random with probability
    max(floor, 1 - rate * calls) [R];
 2. step every environment (auto-reset inside `HFOEnv.step`);
 3. intrinsic reward = the predictor's error on the new transition [R];
@@ -42,7 +43,7 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
-from hfojax import actions, curiosity, ddpg, networks, replay, schedules, staging
+from hfojax import actions, curiosity, ddpg, networks, replay, schedules, scripted, staging
 from hfojax.config import Config
 from hfojax.env import EnvState, HFOEnv
 from hfojax.params import EnvParams, make_params
@@ -166,6 +167,10 @@ class Trainer:
                     state.explorer_calls, c.explorer_random_rate, c.explorer_random_floor)
                 plays_random = jax.random.uniform(k_random_explorer, (n,)) < p_random
                 explore = jnp.where(plays_random[:, None], random_flat, explore)
+        elif c.scripted_explorer:
+            explore = jax.vmap(lambda o: scripted.policy(None, None, o))(state.obs)
+            if c.normalized_actions:
+                explore = actions.normalize(explore, c.n_kinds, c.dash_power_min)
         else:
             explore = random_flat
         epsilon = jnp.where(it < self.learn_start, 1.0, state.epsilon)

@@ -248,3 +248,14 @@ def test_nan_in_an_unused_flat_parameter_is_valid():
     flat = jnp.asarray([0.9, 0.1, -0.5, NAN, -30.0, 70.0, 80.0, 12.0], jnp.float32)
     kind, _, _, sent, invalid = command(world(), _from_flat(flat, 3))
     assert (kind, sent, invalid) == (NOOP, False, True)
+
+
+@pytest.mark.parametrize("n_kinds", [3, 4])
+def test_normalize_inverts_denormalize(n_kinds):
+    unit = jax.random.uniform(jax.random.PRNGKey(0), (16, actions.flat_dim(n_kinds)),
+                              minval=-1.0, maxval=1.0)
+    physical = actions.denormalize(unit, n_kinds, -100.0)
+    np.testing.assert_allclose(actions.normalize(physical, n_kinds, -100.0), unit, atol=1e-5)
+    lo, hi = actions.bounds(n_kinds)
+    np.testing.assert_allclose(actions.normalize(lo, n_kinds), -1.0)
+    np.testing.assert_allclose(actions.normalize(hi, n_kinds), 1.0)

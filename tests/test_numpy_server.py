@@ -8,12 +8,11 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from hfojax import HFOEnv, actions, make_params, physics, referee
+from hfojax import HFOEnv, actions, make_params, physics, referee, scripted
 from hfojax.params import REWARD_HAND_CRAFTED
 from scripts import load_script, two_arg
 
 ns = load_script("benchmarks/numpy_server.py")
-scripted = load_script("experiments/scripted_agent.py")
 
 D, T, K, X = physics.DASH, physics.TURN, physics.KICK, physics.TACKLE
 # (kind, power, direction): chase and kick the ball, back-dash, side-dash, a

@@ -8,17 +8,17 @@ import pytest
 pytest.importorskip("matplotlib")
 pytest.importorskip("PIL")
 
-from hfojax import HFOEnv, make_params, physics, referee  # noqa: E402
+from hfojax import HFOEnv, make_params, physics, referee, scripted  # noqa: E402
 from hfojax.render import record_episode, render_episode, render_state  # noqa: E402
-from scripts import load_script, two_arg  # noqa: E402
+from scripts import two_arg  # noqa: E402
 
 PARAMS = make_params()
 ENV = HFOEnv(3)
 
 
-# experiments/scripted_agent.py's policy as `policy(key, obs)`; one object, so that
+# the scripted agent's policy as `policy(key, obs)`; one object, so that
 # record_episode compiles once for all tests
-SCRIPTED = two_arg(load_script("experiments/scripted_agent.py").policy)
+SCRIPTED = two_arg(scripted.policy)
 MAX_STEPS = 120
 
 

@@ -154,3 +154,19 @@ def test_non_episodic_explorer_bootstraps_through_episode_ends():
         actor=trainer.nets.actor, critic=trainer.nets.critic, hyper=trainer.hyper)
     for a, b in zip(jax.tree.leaves(exploiter), jax.tree.leaves(episodic)):
         np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-7)
+
+
+def test_scripted_explorer_plays_the_scripted_agent_and_scores():
+    # Epsilon is 1 during warm-up: every step is the scripted agent's, stored as played.
+    from hfojax import actions, scripted
+
+    cfg = make_config("quick", "ddpg-scripted", **{**TINY, "warmup_iters": 200,
+                                                   "train_iters": 200, "untouched_time": 100,
+                                                   "frames_per_trial": 150})
+    state, metrics = jax.jit(train_lib.make_train(cfg))(jax.random.PRNGKey(0))
+    n = int(state.replay.size)
+    assert n > 0
+    obs, stored = state.replay.storage["obs"][:n], state.replay.storage["action"][:n]
+    expected = actions.normalize(jax.vmap(lambda o: scripted.policy(None, None, o))(obs), 3)
+    np.testing.assert_allclose(stored, expected, atol=1e-5)
+    assert int(metrics["goals"].sum()) > 0  # the scripted agent scores (0.95 with HFO's rules)
