@@ -2,7 +2,7 @@
 
     hfojax train --agent ce-rmr --preset quick --seeds 5 --out runs/ce-rmr
     hfojax train --resume runs/ce-rmr
-    hfojax evaluate runs/ce-rmr --episodes 1000
+    hfojax evaluate runs/ce-rmr --episodes 1000 [--model best]
     hfojax reproduce --preset quick --out runs/quick
     hfojax render runs/ce-rmr --episodes 3 --out agent.gif
 
