@@ -13,8 +13,9 @@ A run directory holds
   evaluation.json      written by `evaluate` (evaluation_best.json: `--model best`).
 A run stopped at any moment leaves the last complete checkpoint; on resume the
 metrics rows after it are dropped, so the run continues to the same numbers as
-an uninterrupted one (the chunk function is deterministic given its state). best.msgpack may be one
-chunk ahead of the checkpoint; replaying that chunk selects the same actor again.
+an uninterrupted one (the chunk function is deterministic given its state).
+best.msgpack may be one chunk ahead of the checkpoint; replaying that chunk
+selects the same actor again.
 """
 
 from __future__ import annotations
@@ -42,7 +43,6 @@ CONFIG, METRICS, CHECKPOINT, BEST = (
     "config.json", "metrics.csv", "checkpoint.msgpack", "best.msgpack")
 EVALUATION = {"last": "evaluation.json", "best": "evaluation_best.json"}
 FORMAT_VERSION = 1
-BEST_FIELDS = ("actor_params", "success", "iteration", "last_iteration")
 SELECT_STREAM = 0x5E1EC7  # folded into the base seed: selection keys apart from training's
 
 METRIC_COLUMNS = (
@@ -159,9 +159,8 @@ class Run:
 
     def fresh_best(self, state) -> dict:
         """No selection yet: success -1, so the first selection keeps its actor."""
-        return {"actor_params": jax.tree.map(jnp.copy, state.exploiter.actor_params),
-                "success": np.full(self.seeds, -1.0, np.float32),
-                "iteration": np.full(self.seeds, -1, np.int64), "last_iteration": np.int64(0)}
+        return _best(jax.tree.map(jnp.copy, state.exploiter.actor_params),
+                     np.full(self.seeds, -1.0, np.float32), np.full(self.seeds, -1, np.int64), 0)
 
     def select(self, state, iteration: int, best: dict) -> dict:
         """The reference code's model selection: `select_episodes` greedy episodes per
@@ -179,12 +178,13 @@ class Run:
         actor_params = jax.tree.map(
             lambda new, old: jnp.where(keep.reshape((-1,) + (1,) * (new.ndim - 1)), new, old),
             state.exploiter.actor_params, best["actor_params"])
-        return {"actor_params": actor_params, "success": np.where(better, success, best["success"]),
-                "iteration": np.where(better, iteration, best["iteration"]),
-                "last_iteration": np.int64(iteration), "selected": success}
+        return {**_best(actor_params, np.where(better, success, best["success"]),
+                        np.where(better, iteration, best["iteration"]), iteration),
+                "selected": success}
 
     def save_best(self, best: dict) -> None:
-        blob = serialization.to_bytes({k: best[k] for k in BEST_FIELDS})
+        blob = serialization.to_bytes(_best(best["actor_params"], best["success"],
+                                            best["iteration"], best["last_iteration"]))
         atomic_write(os.path.join(self.run_dir, BEST), blob)
 
     def load_best(self) -> dict:
@@ -194,9 +194,8 @@ class Run:
             raise RunError(f"{self.run_dir!r} keeps no best model (Config.select_episodes = 0)")
         if not os.path.exists(path):
             raise RunError(f"{self.run_dir!r} has no best model yet ({BEST})")
-        actor = _zeros(self.state_shapes().exploiter.actor_params)
-        target = {"actor_params": actor, "success": np.zeros(self.seeds, np.float32),
-                  "iteration": np.zeros(self.seeds, np.int64), "last_iteration": np.int64(0)}
+        target = _best(_zeros(self.state_shapes().exploiter.actor_params),
+                       np.zeros(self.seeds, np.float32), np.zeros(self.seeds, np.int64), 0)
         best = self._restore(path, target)
         best["actor_params"] = jax.tree.map(jnp.asarray, best["actor_params"])
         return best
@@ -327,6 +326,14 @@ def _complete(row: dict) -> bool:
             int(row["iteration"]) >= 0 and float(row["wall_s"]) >= 0
     except ValueError:
         return False
+
+
+def _best(actor_params, success, iteration, last_iteration) -> dict:
+    """best.msgpack's record: each seed's kept actor, its selection success and
+    iteration, and the iteration of the last selection."""
+    return {"actor_params": actor_params, "success": np.asarray(success, np.float32),
+            "iteration": np.asarray(iteration, np.int64),
+            "last_iteration": np.int64(last_iteration)}
 
 
 def _zeros(shapes):
