@@ -208,9 +208,9 @@ def _check(cfg: Config) -> Config:
         fail("batch_size", f"must be <= replay_capacity ({cfg.replay_capacity})")
     if cfg.n_envs > cfg.replay_capacity:
         fail("n_envs", f"must be <= replay_capacity ({cfg.replay_capacity})")
-    for name in ("curiosity", "rmr", "scripted_explorer", "noise", "terminal_on_timeout", "predict_delta",
-                 "normalized_actions",
-                 "explorer_random", "intrinsic_fresh", "explorer_episodic"):
+    for name in ("curiosity", "rmr", "scripted_explorer", "noise", "terminal_on_timeout",
+                 "predict_delta", "normalized_actions", "explorer_random", "intrinsic_fresh",
+                 "explorer_episodic"):
         if not isinstance(getattr(cfg, name), bool):
             fail(name, "must be true or false")
     return cfg

@@ -80,6 +80,14 @@ def to_env_action(config: Config, flat):
     return flat
 
 
+def scripted_actions(config: Config, obs):
+    """The scripted agent's flat actions [B, A] for obs [B, 59], in the learner's units."""
+    flat = jax.vmap(lambda o: scripted.policy(None, None, o))(obs)
+    if config.normalized_actions:
+        return actions.normalize(flat, config.n_kinds, config.dash_power_min)
+    return flat
+
+
 class Nets(NamedTuple):
     actor: Any
     critic: Any
@@ -168,9 +176,7 @@ class Trainer:
                 plays_random = jax.random.uniform(k_random_explorer, (n,)) < p_random
                 explore = jnp.where(plays_random[:, None], random_flat, explore)
         elif c.scripted_explorer:
-            explore = jax.vmap(lambda o: scripted.policy(None, None, o))(state.obs)
-            if c.normalized_actions:
-                explore = actions.normalize(explore, c.n_kinds, c.dash_power_min)
+            explore = scripted_actions(c, state.obs)
         else:
             explore = random_flat
         epsilon = jnp.where(it < self.learn_start, 1.0, state.epsilon)
