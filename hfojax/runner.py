@@ -162,11 +162,11 @@ class Run:
         return _best(jax.tree.map(jnp.copy, state.exploiter.actor_params),
                      np.full(self.seeds, -1.0, np.float32), np.full(self.seeds, -1, np.int64), 0)
 
-    def select(self, state, iteration: int, best: dict) -> dict:
+    def select(self, state, iteration: int, best: dict) -> tuple[dict, np.ndarray]:
         """The reference code's model selection: `select_episodes` greedy episodes per
         seed (keys from the base seed and the iteration, not the test's); a seed keeps
         the new actor when it scores at least as often as its best so far (ties: the
-        later, more trained one)."""
+        later, more trained one). Returns the new best and this selection's success."""
         key = jax.random.fold_in(jax.random.fold_in(jax.random.PRNGKey(self.seed), SELECT_STREAM),
                                  iteration)
         counts = self._select_rollout(jax.random.split(key, self.seeds), self.trainer.params,
@@ -178,14 +178,11 @@ class Run:
         actor_params = jax.tree.map(
             lambda new, old: jnp.where(keep.reshape((-1,) + (1,) * (new.ndim - 1)), new, old),
             state.exploiter.actor_params, best["actor_params"])
-        return {**_best(actor_params, np.where(better, success, best["success"]),
-                        np.where(better, iteration, best["iteration"]), iteration),
-                "selected": success}
+        return _best(actor_params, np.where(better, success, best["success"]),
+                     np.where(better, iteration, best["iteration"]), iteration), success
 
     def save_best(self, best: dict) -> None:
-        blob = serialization.to_bytes(_best(best["actor_params"], best["success"],
-                                            best["iteration"], best["last_iteration"]))
-        atomic_write(os.path.join(self.run_dir, BEST), blob)
+        atomic_write(os.path.join(self.run_dir, BEST), serialization.to_bytes(best))
 
     def load_best(self) -> dict:
         """best.msgpack (each seed's best actor); RunError if the run has none or it is corrupt."""
@@ -270,12 +267,13 @@ class Run:
                 self.write_config()
             self.truncate_metrics(it)
             log(f"resuming {self.run_dir} at iteration {it}")
-            best = (self.load_best() if os.path.exists(os.path.join(self.run_dir, BEST))
-                    else self.fresh_best(state)) if c.select_episodes else None
         else:
             self.write_config()
             state, it, first_goal = self.fresh_state(), 0, np.full(self.seeds, -1, np.int64)
-            best = self.fresh_best(state) if c.select_episodes else None
+        best = None
+        if c.select_episodes:
+            kept = resume and os.path.exists(os.path.join(self.run_dir, BEST))
+            best = self.load_best() if kept else self.fresh_best(state)
         stop = {"signal": None}
 
         def handler(signum, _frame):
@@ -297,8 +295,7 @@ class Run:
                 state = new_state
                 metrics["replay_mean_return"] = np.asarray(self._replay_mean_return(state))
                 if best is not None:
-                    best = self.select(state, it + n, best)
-                    metrics["select_success"] = best["selected"]
+                    best, metrics["select_success"] = self.select(state, it + n, best)
                 rows, first_goal = _rows(metrics, it, n, c, first_goal,
                                          time.perf_counter() - t0)
                 it += n

@@ -350,13 +350,13 @@ def test_selection_keeps_the_better_actor_and_the_later_on_a_tie(tmp_path):
 
     run._select_rollout = fake_rollout
     first = state.exploiter.actor_params
-    best = run.select(state, 40, run.fresh_best(state))
+    best, _ = run.select(state, 40, run.fresh_best(state))
     later = state.replace(exploiter=state.exploiter.replace(
         actor_params=jax.tree.map(lambda x: x + 1.0, first)))
-    best = run.select(later, 80, best)
+    best, selected = run.select(later, 80, best)
     assert best["iteration"].tolist() == [40, 80]
     assert best["success"].tolist() == [0.5, 0.25]
-    assert best["selected"].tolist() == [0.25, 0.25]
+    assert selected.tolist() == [0.25, 0.25]
     for kept, old in zip(jax.tree.leaves(best["actor_params"]), jax.tree.leaves(first)):
         np.testing.assert_array_equal(kept[0], old[0])
         np.testing.assert_array_equal(kept[1], old[1] + 1.0)
