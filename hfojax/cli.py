@@ -4,7 +4,7 @@
     hfojax train --resume runs/ce-rmr
     hfojax evaluate runs/ce-rmr --episodes 1000 [--model best]
     hfojax reproduce --preset quick --out runs/quick
-    hfojax render runs/ce-rmr --episodes 3 --out agent.gif
+    hfojax render runs/ce-rmr --episodes 3 --out agent.gif [--model best]
 
 Errors a user can cause (a wrong name, a missing or foreign run directory, a
 corrupt checkpoint, a bad value) print one line and exit non-zero.
@@ -136,9 +136,9 @@ def cmd_render(args) -> int:
     if not 0 <= args.seed_index < run.seeds:
         raise CliError(f"--seed-index {args.seed_index} is not in [0, {run.seeds - 1}]")
     config = run.config
-    state, _, _ = run.load()
+    actors, _, _ = run.exploiters(args.model)
     trainer = run.trainer
-    actor_params = jax.tree.map(lambda x: x[args.seed_index], state.exploiter.actor_params)
+    actor_params = jax.tree.map(lambda x: x[args.seed_index], actors)
 
     def policy(params, _, obs):
         return to_env_action(config, trainer.nets.actor.apply(params, obs[None])[0])
@@ -150,7 +150,7 @@ def cmd_render(args) -> int:
         frames.append(states)
     stacked = jax.tree.map(lambda *xs: np.concatenate(xs), *frames)
     n = render.render_episode(stacked, trainer.params, args.out,
-                              title=f"{config.agent} exploiter")
+                              title=f"{config.agent} exploiter ({args.model})")
     print(f"wrote {args.out} ({n} frames, {args.episodes} episodes)")
     return 0
 
@@ -173,6 +173,11 @@ def build_parser() -> argparse.ArgumentParser:
                        help="override one Config field (JSON value), repeatable")
         p.add_argument("--config", metavar="FILE.json", help="a JSON object of Config fields")
 
+    def model_arg(p):
+        p.add_argument("--model", choices=["last", "best"], default="last",
+                       help="the last exploiter (the checkpoint's) or the best that selection "
+                            "kept (Config.select_episodes > 0)")
+
     p = sub.add_parser("train", help="train N seeds in one vmapped program, in chunks")
     config_args(p, defaults=False)
     p.add_argument("--seeds", type=_positive, default=1)
@@ -188,9 +193,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("evaluate", help="greedy test episodes of a run's exploiters")
     p.add_argument("run_dir")
     p.add_argument("--episodes", type=_positive, default=1000)
-    p.add_argument("--model", choices=["last", "best"], default="last",
-                   help="the last exploiter (the checkpoint's) or the best that selection "
-                        "kept (Config.select_episodes > 0)")
+    model_arg(p)
     p.set_defaults(func=cmd_evaluate)
 
     p = sub.add_parser("reproduce", help="the paper's Table 1 and figures")
@@ -211,6 +214,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("run_dir")
     p.add_argument("--episodes", type=_positive, default=3)
     p.add_argument("--seed-index", type=int, default=0, help="which seed of the run")
+    model_arg(p)
     p.add_argument("--out", required=True, metavar="FILE.gif")
     p.set_defaults(func=cmd_render)
     return parser

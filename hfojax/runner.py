@@ -37,7 +37,7 @@ from flax import serialization
 from hfojax import __version__, sharding
 from hfojax.config import Config, from_dict
 from hfojax.referee import GOAL
-from hfojax.train import Trainer, evaluation_rollout
+from hfojax.train import Trainer, evaluate_seeds, seeds_rollout
 
 CONFIG, METRICS, CHECKPOINT, BEST = (
     "config.json", "metrics.csv", "checkpoint.msgpack", "best.msgpack")
@@ -110,9 +110,6 @@ class Run:
         self._chunk = jax.jit(jax.vmap(self.trainer.run, in_axes=(0, None, None)),
                               static_argnums=2, donate_argnums=0)
         self._replay_mean_return = jax.jit(jax.vmap(self.trainer.replay_mean_return))
-        if config.select_episodes:
-            self._select_rollout = jax.jit(jax.vmap(
-                evaluation_rollout(config, config.select_episodes), in_axes=(0, None, 0)))
 
     @classmethod
     def open(cls, run_dir: str) -> "Run":
@@ -169,8 +166,8 @@ class Run:
         later, more trained one). Returns the new best and this selection's success."""
         key = jax.random.fold_in(jax.random.fold_in(jax.random.PRNGKey(self.seed), SELECT_STREAM),
                                  iteration)
-        counts = self._select_rollout(jax.random.split(key, self.seeds), self.trainer.params,
-                                      state.exploiter.actor_params)
+        counts = seeds_rollout(self.config, self.config.select_episodes)(
+            jax.random.split(key, self.seeds), self.trainer.params, state.exploiter.actor_params)
         success = (np.asarray(counts["outcomes"])[:, GOAL] / self.config.select_episodes
                    ).astype(np.float32)
         better = success >= best["success"]
@@ -196,6 +193,22 @@ class Run:
         best = self._restore(path, target)
         best["actor_params"] = jax.tree.map(jnp.asarray, best["actor_params"])
         return best
+
+    def exploiters(self, model: str = "last") -> tuple[dict, int, dict]:
+        """Every seed's exploiter actor (leading seed axis) of `model`: "last" (the
+        checkpoint's) or "best" (kept by selection); its iteration (the last selection's
+        for "best"), and per seed where it came from."""
+        if model not in EVALUATION:
+            raise RunError(f"model {model!r}: choose one of {sorted(EVALUATION)}")
+        if model == "best":
+            best = self.load_best()
+            return best["actor_params"], int(best["last_iteration"]), {
+                "selected_iteration": [int(i) for i in best["iteration"]],
+                "selection_success": [float(x) for x in best["success"]],
+                "selection_episodes": self.config.select_episodes}
+        state, it, first_goal = self.load()
+        return state.exploiter.actor_params, it, {
+            "first_goal_iteration": [int(g) for g in first_goal]}
 
     @staticmethod
     def _restore(path: str, target):
@@ -412,27 +425,13 @@ def _fmt_time(seconds: float) -> str:
 
 
 def evaluate_run(run_dir: str, episodes: int, seed: int = 1234, model: str = "last") -> dict:
-    """Greedy test episodes of every seed's exploiter, the last (the checkpoint's) or the
-    best kept by selection (best.msgpack); writes evaluation.json or evaluation_best.json.
-    Both models play the same test episodes' keys, unlike the selection's."""
-    if model not in EVALUATION:
-        raise RunError(f"model {model!r}: choose one of {sorted(EVALUATION)}")
+    """Greedy test episodes of every seed's exploiter (`Run.exploiters`), all seeds in one
+    program; writes evaluation.json or evaluation_best.json. Both models play the same
+    test episodes' keys (seed s: PRNGKey(seed + s)), unlike the selection's."""
     run = Run.open(run_dir)
-    if model == "best":
-        best = run.load_best()
-        actors, it = best["actor_params"], int(best["last_iteration"])
-        extra = {"selected_iteration": [int(i) for i in best["iteration"]],
-                 "selection_success": [float(x) for x in best["success"]],
-                 "selection_episodes": run.config.select_episodes}
-    else:
-        state, it, first_goal = run.load()
-        actors = state.exploiter.actor_params
-        extra = {"first_goal_iteration": [int(g) for g in first_goal]}
-    per_seed = []
-    for s in range(run.seeds):
-        actor_params = jax.tree.map(lambda x: x[s], actors)
-        per_seed.append(run.trainer.evaluate(actor_params, jax.random.PRNGKey(seed + s),
-                                             episodes))
+    actors, it, extra = run.exploiters(model)
+    keys = jnp.stack([jax.random.PRNGKey(seed + s) for s in range(run.seeds)])
+    per_seed = evaluate_seeds(actors, run.config, keys, episodes)
     result = {"model": model, "iteration": it, "episodes": episodes,
               "success_rate": [r["success_rate"] for r in per_seed],
               "steps_to_goal": [r["steps_to_goal"] for r in per_seed],

@@ -310,9 +310,6 @@ class Trainer:
         """`n_iters` iterations from iteration number `start`; metrics stacked."""
         return jax.lax.scan(self.iteration, state, start + jnp.arange(n_iters, dtype=jnp.int32))
 
-    def evaluate(self, actor_params, key, episodes: int):
-        return evaluate(actor_params, self.config, key, episodes)
-
 
 def make_train(config: Config):
     """`train(key) -> (TrainState, metrics)`: `config.train_iters` iterations, one scan."""
@@ -336,8 +333,24 @@ def evaluation_rollout(config: Config, episodes: int):
     return make_rollout(env, policy, episodes, max_episode_steps=config.frames_per_trial + 1)
 
 
-def evaluate(actor_params, config: Config, key, episodes: int) -> dict:
-    """Greedy exploiter episodes in parallel: success rate, steps to goal, outcome shares."""
-    result = summary(evaluation_rollout(config, episodes)(key, env_params(config), actor_params))
+@functools.lru_cache(maxsize=16)
+def seeds_rollout(config: Config, episodes: int):
+    """`evaluation_rollout` vmapped over seeds: `run(keys [N], env_params, actor_params [N, ...])`."""
+    return jax.jit(jax.vmap(evaluation_rollout(config, episodes), in_axes=(0, None, 0)))
+
+
+def _result(counts) -> dict:
+    result = summary(counts)
     return {"success_rate": result["goal_rate"], "steps_to_goal": result["steps_per_goal"],
             "shares": result["shares"], "episodes": result["episodes"]}
+
+
+def evaluate(actor_params, config: Config, key, episodes: int) -> dict:
+    """Greedy exploiter episodes in parallel: success rate, steps to goal, outcome shares."""
+    return _result(evaluation_rollout(config, episodes)(key, env_params(config), actor_params))
+
+
+def evaluate_seeds(actor_params, config: Config, keys, episodes: int) -> list[dict]:
+    """`evaluate` of N seeds' actors (leading axis N) in one program, seed s with keys[s]."""
+    counts = seeds_rollout(config, episodes)(keys, env_params(config), actor_params)
+    return [_result(jax.tree.map(lambda x: x[s], counts)) for s in range(keys.shape[0])]

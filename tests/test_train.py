@@ -105,6 +105,16 @@ def test_evaluate_reports_rates():
     assert abs(sum(result["shares"].values()) - 1.0) < 1e-6
 
 
+def test_evaluate_seeds_equals_one_seed_at_a_time():
+    cfg = make_config("quick", "ddpg", **TINY)
+    trainer = train_lib.Trainer(cfg)
+    actors = [trainer.init(jax.random.PRNGKey(s)).exploiter.actor_params for s in (0, 1)]
+    keys = jnp.stack([jax.random.PRNGKey(7), jax.random.PRNGKey(8)])
+    stacked = jax.tree.map(lambda *xs: jnp.stack(xs), *actors)
+    assert train_lib.evaluate_seeds(stacked, cfg, keys, 20) == [
+        train_lib.evaluate(a, cfg, k, 20) for a, k in zip(actors, keys)]
+
+
 @pytest.mark.parametrize("agent", ["ce-rmr", "ddpg"])
 def test_compiled_iteration_copies_no_staged_or_replay_array(agent):
     """The carried delay line and replay are updated in place: XLA's compiled
