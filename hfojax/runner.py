@@ -110,6 +110,8 @@ class Run:
         self._chunk = jax.jit(jax.vmap(self.trainer.run, in_axes=(0, None, None)),
                               static_argnums=2, donate_argnums=0)
         self._replay_mean_return = jax.jit(jax.vmap(self.trainer.replay_mean_return))
+        if config.select_episodes:
+            self._select_rollout = seeds_rollout(config, config.select_episodes)
 
     @classmethod
     def open(cls, run_dir: str) -> "Run":
@@ -166,8 +168,8 @@ class Run:
         later, more trained one). Returns the new best and this selection's success."""
         key = jax.random.fold_in(jax.random.fold_in(jax.random.PRNGKey(self.seed), SELECT_STREAM),
                                  iteration)
-        counts = seeds_rollout(self.config, self.config.select_episodes)(
-            jax.random.split(key, self.seeds), self.trainer.params, state.exploiter.actor_params)
+        counts = self._select_rollout(jax.random.split(key, self.seeds), self.trainer.params,
+                                      state.exploiter.actor_params)
         success = (np.asarray(counts["outcomes"])[:, GOAL] / self.config.select_episodes
                    ).astype(np.float32)
         better = success >= best["success"]
