@@ -62,6 +62,9 @@ class Config:
     tau: float = 1e-3  # [H]; [R] 1e-4
     gamma: float = 0.99  # [H]
     beta: float = 0.2  # [H] mixed MC / TD target
+    # Not in the paper: clipped double Q (Fujimoto et al. 2018, TD3) for both DDPGs, against
+    # the critic's overestimation of the greedy policy (RESULTS.md, "A scripted explorer")
+    twin_critics: bool = False
     predictor_lr: float = 1e-3  # [R]
     batch_size: int = 32  # [H]; [R] 256
     replay_capacity: int = 500_000  # [H]; [R] 1e6
@@ -210,7 +213,7 @@ def _check(cfg: Config) -> Config:
         fail("n_envs", f"must be <= replay_capacity ({cfg.replay_capacity})")
     for name in ("curiosity", "rmr", "scripted_explorer", "noise", "terminal_on_timeout",
                  "predict_delta", "normalized_actions", "explorer_random", "intrinsic_fresh",
-                 "explorer_episodic"):
+                 "explorer_episodic", "twin_critics"):
         if not isinstance(getattr(cfg, name), bool):
             fail(name, "must be true or false")
     return cfg

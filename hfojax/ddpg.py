@@ -37,6 +37,9 @@ class DDPGHyper:
     tau: soft target-update rate (Hausknecht 1e-3; reference code 1e-4).
     gamma: discount (0.99).
     beta: Monte Carlo weight of the mixed target (0.2).
+    twin_critics: not in the paper: clipped double Q (Fujimoto et al. 2018, TD3,
+      sec. 4.1): two critics regress one target built from the smaller of the
+      two target critics' Q'(s', mu'(s')); the actor ascends the first critic.
     """
 
     lr_actor: float = 1e-3
@@ -47,6 +50,7 @@ class DDPGHyper:
     tau: float = 1e-3
     gamma: float = 0.99
     beta: float = 0.2
+    twin_critics: bool = False
 
 
 @flax.struct.dataclass
@@ -90,7 +94,11 @@ def init(
     obs = jnp.zeros((1, state_dim), jnp.float32)
     action = jnp.zeros((1, action_dim), jnp.float32)
     actor_params = actor.init(k_actor, obs)
-    critic_params = critic.init(k_critic, obs, action)
+    if hyper.twin_critics:
+        critic_params = jax.vmap(lambda k: critic.init(k, obs, action))(
+            jax.random.split(k_critic, 2))
+    else:
+        critic_params = critic.init(k_critic, obs, action)
     actor_tx, critic_tx = make_optimizers(hyper)
     return AgentState(
         actor_params=actor_params,
@@ -139,6 +147,20 @@ def mixed_target(
     return beta * mc_return + (1.0 - beta) * td
 
 
+def critic_values(
+    critic: nn.Module, critic_params: Any, obs: chex.Array, action: chex.Array, twin: bool
+) -> chex.Array:
+    """Q(s, a) of every critic, [C, B]: C = 2 with twin critics (params stacked), else 1."""
+    if twin:
+        return jax.vmap(lambda p: critic.apply(p, obs, action))(critic_params)
+    return critic.apply(critic_params, obs, action)[None]
+
+
+def first_critic(critic_params: Any, twin: bool) -> Any:
+    """The critic the actor ascends: the first of the twins (TD3), or the only one."""
+    return jax.tree.map(lambda p: p[0], critic_params) if twin else critic_params
+
+
 def act(actor_params: Any, obs: chex.Array, *, actor: nn.Module) -> chex.Array:
     """Flat actor outputs [B, action_dim] for obs [B, state_dim] (unclipped)."""
     return actor.apply(actor_params, obs)
@@ -159,10 +181,10 @@ def critic_step(
     critic: nn.Module,
     hyper: DDPGHyper,
 ) -> tuple[AgentState, dict[str, chex.Array]]:
-    """One Adam step of the critic on mean_B (Q(s, a) - y)^2.
+    """One Adam step of the critic on mean_B (Q(s, a) - y)^2 (summed over twins).
 
     y is the mixed target (Hausknecht & Stone 2016b) with Q'(s', mu'(s'))
-    from the target actor and target critic. ``batch``: ``obs`` [B, S],
+    from the target actor and target critic (twins: the smaller of the two). ``batch``: ``obs`` [B, S],
     ``action`` [B, A], ``next_obs`` [B, S], ``terminal`` [B] float (1 = do
     not bootstrap); ``reward`` and ``mc_return`` [B].
     """
@@ -176,14 +198,16 @@ def critic_step(
     chex.assert_type([terminal, reward, mc_return], float)
 
     next_action = actor.apply(state.target_actor_params, next_obs)
-    next_q = critic.apply(state.target_critic_params, next_obs, next_action)
+    twin = hyper.twin_critics
+    next_q = jnp.min(
+        critic_values(critic, state.target_critic_params, next_obs, next_action, twin), axis=0)
     y = jax.lax.stop_gradient(
         mixed_target(reward, mc_return, terminal, next_q, hyper.gamma, hyper.beta)
     )
 
     def loss_fn(params):
-        q = critic.apply(params, obs, action)
-        return jnp.mean(jnp.square(q - y)), q
+        q = critic_values(critic, params, obs, action, twin)
+        return jnp.mean(jnp.sum(jnp.square(q - y), axis=0)), q[0]
 
     (loss, q), grads = jax.value_and_grad(loss_fn, has_aux=True)(state.critic_params)
     _, critic_tx = make_optimizers(hyper)
@@ -221,7 +245,8 @@ def actor_step(
     """
     chex.assert_rank(obs, 2)
     a, actor_pullback = jax.vjp(lambda p: actor.apply(p, obs), state.actor_params)
-    q, critic_pullback = jax.vjp(lambda x: critic.apply(state.critic_params, obs, x), a)
+    critic_params = first_critic(state.critic_params, hyper.twin_critics)
+    q, critic_pullback = jax.vjp(lambda x: critic.apply(critic_params, obs, x), a)
     (dq_da,) = critic_pullback(jnp.ones_like(q))
     inverted = invert_gradients(dq_da, a, lo, hi)
     (grads,) = actor_pullback(-inverted / obs.shape[0])
@@ -263,8 +288,8 @@ def update(
 
     ``reward``/``mc_return`` are separate from ``batch`` so one update serves
     the exploiter (extrinsic reward) and the CE explorer (intrinsic reward).
-    Metrics (scalars): critic_loss (before the step), q (mean Q(s, a) on the
-    batch actions), actor_loss (-mean Q(s, mu(s)) before the actor step),
+    Metrics (scalars): critic_loss (before the step), q (mean Q(s, a) of the
+    first critic on the batch actions), actor_loss (-mean Q(s, mu(s)) before the actor step),
     critic/actor_grad_norm (before clipping), finite (all of these finite).
     """
     state, critic_metrics = critic_step(

@@ -114,7 +114,8 @@ class Trainer:
         self.nets = make_nets(c, self.action_dim, self.state_dim)
         self.hyper = ddpg.DDPGHyper(lr_actor=c.lr_actor, lr_critic=c.lr_critic,
                                     adam_b1=c.adam_b1, adam_b2=c.adam_b2, clip_norm=c.clip_norm,
-                                    tau=c.tau, gamma=c.gamma, beta=c.beta)
+                                    tau=c.tau, gamma=c.gamma, beta=c.beta,
+                                    twin_critics=c.twin_critics)
         self.pred_hyper = curiosity.PredictorHyper(lr=c.predictor_lr, clip_norm=c.clip_norm)
         self.lo, self.hi = actions.bounds(c.n_kinds, c.dash_power_min)
         if c.normalized_actions:

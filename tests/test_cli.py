@@ -104,6 +104,15 @@ def test_exploiter_diagnosis_reads_a_run(trained, capsys):
     assert "--seeds: 2 is not in [0, 1]" in capsys.readouterr().err
 
 
+def test_selection_curves_read_a_run(trained, capsys):
+    curves = load_script("experiments/selection_curves.py")
+    lines = curves.main([trained, "--last", "2", "--until", "40"])
+    assert [(line["seed"], len(line["curve"]), line["iterations"]) for line in lines] == [
+        (0, 1, 40), (1, 1, 40)]
+    assert all(line["best"] == max(line["curve"]) for line in lines)
+    assert len(capsys.readouterr().out.strip().splitlines()) == 2
+
+
 REPRODUCE_TINY = ["--rounds", "1", "--episodes", "10", *sets({**TINY, "train_iters": 40})]
 
 

@@ -1,5 +1,6 @@
 """Inverted gradients, mixed target and the DDPG update (hfojax.ddpg)."""
 
+import dataclasses
 import functools
 
 import flax.linen as nn
@@ -103,6 +104,30 @@ def test_update_finite_changes_params_and_soft_target():
     # Same structure and dtypes (no recompiles when carried).
     assert jax.tree.structure(new) == jax.tree.structure(state)
     jax.tree.map(lambda a, b: np.testing.assert_equal(a.dtype, b.dtype), state, new)
+
+
+def test_twin_critics_of_one_copy_update_as_the_single_critic():
+    # Two identical critics: the target's minimum is the single critic's Q', each twin
+    # takes the single critic's gradient step, and the actor ascends the first. The
+    # clip is lifted (the twins' global norm is sqrt(2) times the single one's).
+    single, twin = (dataclasses.replace(HYPER, clip_norm=1e9, twin_critics=t) for t in (0, 1))
+    state = _init(jax.random.PRNGKey(0), hyper=single)
+    pair = jax.tree.map(lambda p: jnp.stack([p, p]), state.critic_params)
+    state2 = state.replace(critic_params=pair, target_critic_params=pair,
+                           critic_opt_state=ddpg.make_optimizers(twin)[1].init(pair))
+    batch, reward, mc = _batch(jax.random.PRNGKey(1))
+    update = functools.partial(ddpg.update, actor=ACTOR, critic=CRITIC)
+    new, m = jax.jit(functools.partial(update, hyper=single))(state, batch, reward, mc, LO, HI)
+    new2, m2 = jax.jit(functools.partial(update, hyper=twin))(state2, batch, reward, mc, LO, HI)
+    close = functools.partial(np.testing.assert_allclose, rtol=1e-5, atol=1e-7)
+    for k in range(2):
+        jax.tree.map(lambda a, b: close(a[k], b), new2.critic_params, new.critic_params)
+    jax.tree.map(close, new2.actor_params, new.actor_params)
+    close(m2["critic_loss"], 2 * m["critic_loss"])
+    close(m2["q"], m["q"])
+    fresh = _init(jax.random.PRNGKey(0), hyper=twin)  # two independently drawn critics
+    kernels = [x for x in jax.tree.leaves(fresh.critic_params) if x.ndim == 3]
+    assert kernels and all(x.shape[0] == 2 and not np.allclose(x[0], x[1]) for x in kernels)
 
 
 def test_nan_sets_finite_flag_false():

@@ -1,0 +1,58 @@
+"""Greedy success over training, per seed, from run directories' selection episodes.
+
+    python experiments/selection_curves.py RUN_DIR [RUN_DIR ...] [--last 5] [--until N]
+
+Reads `select_success` from each run's metrics.csv (the `select_episodes`
+greedy episodes played after every chunk, `Config.select_episodes`) and
+prints one JSON line per run and seed: the curve, its last value, its best
+value and iteration, and the mean of its last `--last` chunks, all up to
+iteration `--until` (default: the whole run).
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import os
+
+from hfojax.runner import METRICS
+
+
+def curves(run_dir: str, last: int, until: int | None = None) -> list[dict]:
+    with open(os.path.join(run_dir, METRICS)) as f:
+        rows = [r for r in csv.DictReader(f) if r["select_success"] != ""
+                and (until is None or int(r["iteration"]) <= until)]
+    if not rows:
+        raise SystemExit(f"{run_dir}: no selection episodes in {METRICS} "
+                         "(Config.select_episodes = 0)")
+    out = []
+    for seed in sorted({int(r["seed"]) for r in rows}):
+        mine = [r for r in rows if int(r["seed"]) == seed]
+        success = [float(r["select_success"]) for r in mine]
+        best = max(range(len(success)), key=lambda i: (success[i], i))
+        out.append({"run": run_dir, "seed": seed, "iterations": int(mine[-1]["iteration"]),
+                    "last": success[-1], "best": success[best],
+                    "best_iteration": int(mine[best]["iteration"]),
+                    f"mean_last_{last}": round(sum(success[-last:]) / len(success[-last:]), 4),
+                    "curve": success})
+    return out
+
+
+def main(argv=None) -> list[dict]:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("run_dirs", nargs="+")
+    parser.add_argument("--last", type=int, default=5, help="chunks in the closing mean")
+    parser.add_argument("--until", type=int, default=None, metavar="N",
+                        help="read the curves up to iteration N")
+    args = parser.parse_args(argv)
+    if args.last < 1:
+        parser.error(f"--last: {args.last} must be >= 1")
+    lines = [line for run_dir in args.run_dirs for line in curves(run_dir, args.last, args.until)]
+    for line in lines:
+        print(json.dumps(line))
+    return lines
+
+
+if __name__ == "__main__":
+    main()
