@@ -63,8 +63,8 @@ class Config:
     gamma: float = 0.99  # [H]
     beta: float = 0.2  # [H] mixed MC / TD target
     # Not in the paper: clipped double Q (Fujimoto et al. 2018, TD3) for both DDPGs, against
-    # the critic's overestimation; it did not steady the binary-reward learner (RESULTS.md,
-    # "Which learner settings help")
+    # the critic's overestimation; it made neither learner steady (RESULTS.md, "Which
+    # learner settings help")
     twin_critics: bool = False
     predictor_lr: float = 1e-3  # [R]
     batch_size: int = 32  # [H]; [R] 256
