@@ -184,9 +184,10 @@ def critic_step(
     """One Adam step of the critic on mean_B (Q(s, a) - y)^2 (summed over twins).
 
     y is the mixed target (Hausknecht & Stone 2016b) with Q'(s', mu'(s'))
-    from the target actor and target critic (twins: the smaller of the two). ``batch``: ``obs`` [B, S],
-    ``action`` [B, A], ``next_obs`` [B, S], ``terminal`` [B] float (1 = do
-    not bootstrap); ``reward`` and ``mc_return`` [B].
+    from the target actor and target critic (twins: the smaller of the two).
+    ``batch``: ``obs`` [B, S], ``action`` [B, A], ``next_obs`` [B, S],
+    ``terminal`` [B] float (1 = do not bootstrap); ``reward`` and
+    ``mc_return`` [B].
     """
     obs, action, next_obs, terminal = (
         batch["obs"], batch["action"], batch["next_obs"], batch["terminal"]
@@ -289,8 +290,9 @@ def update(
     ``reward``/``mc_return`` are separate from ``batch`` so one update serves
     the exploiter (extrinsic reward) and the CE explorer (intrinsic reward).
     Metrics (scalars): critic_loss (before the step), q (mean Q(s, a) of the
-    first critic on the batch actions), actor_loss (-mean Q(s, mu(s)) before the actor step),
-    critic/actor_grad_norm (before clipping), finite (all of these finite).
+    first critic on the batch actions), actor_loss (-mean Q(s, mu(s)) before
+    the actor step), critic/actor_grad_norm (before clipping), finite (all of
+    these finite).
     """
     state, critic_metrics = critic_step(
         state, batch, reward, mc_return, actor=actor, critic=critic, hyper=hyper
