@@ -34,7 +34,7 @@ import jax.numpy as jnp
 import numpy as np
 from flax import serialization
 
-from hfojax import __version__, sharding
+from hfojax import __version__, serialize, sharding
 from hfojax.config import Config, from_dict
 from hfojax.referee import GOAL
 from hfojax.train import Trainer, evaluate_seeds, seeds_rollout
@@ -56,11 +56,13 @@ class RunError(Exception):
     """A run directory problem, reported as one line."""
 
 
-def atomic_write(path: str, data: bytes) -> None:
-    """Write a file so a reader sees the old or the new content, never a part."""
+def atomic_write(path: str, data) -> None:
+    """Write a file so a reader sees the old or the new content, never a part.
+    `data`: bytes, or an iterable of buffers written in order."""
     tmp = f"{path}.tmp{os.getpid()}"
     with open(tmp, "wb") as f:
-        f.write(data)
+        for part in [data] if isinstance(data, bytes) else data:
+            f.write(part)
         f.flush()
         os.fsync(f.fileno())
     os.replace(tmp, path)
@@ -181,7 +183,7 @@ class Run:
                      np.where(better, iteration, best["iteration"]), iteration), success
 
     def save_best(self, best: dict) -> None:
-        atomic_write(os.path.join(self.run_dir, BEST), serialization.to_bytes(best))
+        atomic_write(os.path.join(self.run_dir, BEST), serialize.to_chunks(best))
 
     def load_best(self) -> dict:
         """best.msgpack (each seed's best actor); RunError if the run has none or it is corrupt."""
@@ -224,9 +226,9 @@ class Run:
         return restored
 
     def save(self, state, iteration: int, first_goal) -> None:
-        blob = serialization.to_bytes({"state": state, "iteration": np.int64(iteration),
-                                       "first_goal": np.asarray(first_goal, np.int64)})
-        atomic_write(os.path.join(self.run_dir, CHECKPOINT), blob)
+        atomic_write(os.path.join(self.run_dir, CHECKPOINT), serialize.to_chunks(
+            {"state": state, "iteration": np.int64(iteration),
+             "first_goal": np.asarray(first_goal, np.int64)}))
 
     def load(self):
         """(state, iteration, first_goal) of the last checkpoint; RunError if corrupt."""
