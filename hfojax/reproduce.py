@@ -203,8 +203,9 @@ def table_markdown(summary: dict) -> str:
     """Table 1: the last exploiter of each round and, where selection kept one, the best."""
     kept = any("best" in r for r in summary["agents"].values())
     lines = [f"Table 1 (preset `{summary['preset']}`, {summary['rounds']} rounds, "
-             f"{summary['test_episodes']} test episodes each; wall time "
-             f"{summary['wall_s'] / 60:.1f} min)", "",
+             f"{summary['test_episodes']} test episodes each; this command's wall time "
+             f"{summary['wall_s'] / 60:.1f} min, where runs it found trained were only tested)",
+             "",
              "| agent | model | success rate per round | mean | steps to goal | paper per round | "
              "paper mean |", "|---|---|---|---|---|---|---|"]
 

@@ -335,9 +335,18 @@ def evaluation_rollout(config: Config, episodes: int):
 
 
 @functools.lru_cache(maxsize=16)
-def seeds_rollout(config: Config, episodes: int):
-    """`evaluation_rollout` vmapped over seeds: `run(keys [N], env_params, actor_params [N, ...])`."""
-    return jax.jit(jax.vmap(evaluation_rollout(config, episodes), in_axes=(0, None, 0)))
+def seeds_rollout(config: Config, episodes: int, one_by_one: bool = False):
+    """`evaluation_rollout` over seeds: `run(keys [N], env_params, actor_params [N, ...])`.
+
+    vmapped (selection, inside training's vmapped seeds), or `one_by_one` with
+    `lax.map`: each seed then plays exactly as it would alone (`evaluate`), where
+    the batched matmuls of vmap round differently and flip a rare greedy action.
+    """
+    rollout = evaluation_rollout(config, episodes)
+    if one_by_one:
+        return jax.jit(lambda keys, env, actors: jax.lax.map(
+            lambda ka: rollout(ka[0], env, ka[1]), (keys, actors)))
+    return jax.jit(jax.vmap(rollout, in_axes=(0, None, 0)))
 
 
 def _result(counts) -> dict:
@@ -352,6 +361,8 @@ def evaluate(actor_params, config: Config, key, episodes: int) -> dict:
 
 
 def evaluate_seeds(actor_params, config: Config, keys, episodes: int) -> list[dict]:
-    """`evaluate` of N seeds' actors (leading axis N) in one program, seed s with keys[s]."""
-    counts = seeds_rollout(config, episodes)(keys, env_params(config), actor_params)
+    """`evaluate` of N seeds' actors (leading axis N) in one program, seed s with keys[s]:
+    the same numbers as `evaluate` of each seed alone."""
+    counts = seeds_rollout(config, episodes, one_by_one=True)(keys, env_params(config),
+                                                                actor_params)
     return [_result(jax.tree.map(lambda x: x[s], counts)) for s in range(keys.shape[0])]

@@ -106,6 +106,9 @@ def test_evaluate_reports_rates():
 
 
 def test_evaluate_seeds_equals_one_seed_at_a_time():
+    """Seeds play one after another (lax.map). Played vmapped, the quick study's
+    hand-crafted rounds tested 0.922 0.534 0.879 0.794 0.790 where each alone
+    gives 0.921 0.534 0.875 0.796 0.793; this tiny config agrees either way."""
     cfg = make_config("quick", "ddpg", **TINY)
     trainer = train_lib.Trainer(cfg)
     actors = [trainer.init(jax.random.PRNGKey(s)).exploiter.actor_params for s in (0, 1)]
