@@ -97,7 +97,9 @@ def test_exploiter_diagnosis_reads_a_run(trained, capsys):
     assert 4 <= sum(line["greedy_kinds"].values()) <= 4 * 31  # 4 episodes of at most 31 steps
     assert 0.0 <= line["goal_rate"] <= 1.0
     assert set(line["explorer_in_episode"]) == {"intrinsic", "intrinsic_return", "q"}
-    assert set(line["q_actions_zero"]) == {"stored", "greedy", "scripted", "scripted_preferred"}
+    assert set(line["q_actions_zero"]) == {"stored", "greedy", "scripted", "scripted_preferred",
+                                           "greedy_kinds"}
+    assert sum(line["q_actions_zero"]["greedy_kinds"].values()) <= 4096
     with pytest.raises(SystemExit) as exit_info:
         diagnosis.main([trained, "--seeds", "2"])
     assert exit_info.value.code == 2
