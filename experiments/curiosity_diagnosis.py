@@ -43,7 +43,7 @@ def report(trainer: Trainer, state, key, samples: int) -> dict:
     kind = np.asarray(batch["action"][:, :n_kinds]).argmax(axis=1)
     intrinsic = np.asarray(batch["intrinsic"])
     kickable = np.asarray(batch["obs"])[:, KICKABLE] > 0
-    greedy = np.asarray(trainer.nets.actor.apply(state.explorer.actor_params, state.obs))
+    greedy = np.asarray(trainer.greedy(trainer.policy_params(state.explorer), state.obs))
     return {
         "squared_error": round(float(per_feature.sum()), 3),
         "top_features": {int(i): round(float(per_feature[i]), 3) for i in top},

@@ -41,6 +41,15 @@ def n_params(n_kinds: int) -> int:
     return 5 if n_kinds == 3 else 6
 
 
+def param_mask(n_kinds: int) -> np.ndarray:
+    """[n_kinds, n_params] float32: 1 where a parameter belongs to the kind (its power and
+    direction), 0 elsewhere; the multi-pass critic's masks (Bester et al. 2019, MP-DQN)."""
+    mask = np.zeros((n_kinds, n_params(n_kinds)), np.float32)
+    for kind in range(n_kinds):
+        mask[kind, [i for i in _PARAM_INDEX[kind] if i >= 0]] = 1.0
+    return mask
+
+
 def flat_dim(n_kinds: int) -> int:
     """Size of the flat actor output: scores then parameters."""
     if n_kinds not in (3, 4):

@@ -130,7 +130,7 @@ def cmd_render(args) -> int:
 
     from hfojax import render
     from hfojax.runner import Run
-    from hfojax.train import to_env_action
+    from hfojax.train import greedy_policy
 
     run = Run.open(args.run_dir)
     if not 0 <= args.seed_index < run.seeds:
@@ -139,9 +139,7 @@ def cmd_render(args) -> int:
     actors, _, _ = run.exploiters(args.model)
     trainer = run.trainer
     actor_params = jax.tree.map(lambda x: x[args.seed_index], actors)
-
-    def policy(params, _, obs):
-        return to_env_action(config, trainer.nets.actor.apply(params, obs[None])[0])
+    policy = greedy_policy(config)
 
     frames = []
     for e in range(args.episodes):

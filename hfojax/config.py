@@ -22,6 +22,7 @@ from hfojax.params import REWARD_BINARY, REWARD_HAND_CRAFTED
 
 EPSILON_SCHEDULES = ("paper", "reference", "linear")
 NOVELTIES = ("forward", "rnd")
+LEARNERS = ("p-ddpg", "mp-dqn")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -54,6 +55,9 @@ class Config:
     predict_delta: bool = True  # [F] s' - s learned, s' did not; here s' did (RESULTS.md)
     novelty: str = "forward"  # [P] forward model P(s, a); "rnd": Burda et al. 2018 (ALGORITHM.md)
     # --- DDPG ---
+    # [P][H] parametrised-action DDPG; "mp-dqn": not in the paper, a Q per discrete action
+    # (Bester et al. 2019, Multi-Pass DQN), the kind picked by the critic (hfojax.ddpg)
+    learner: str = "p-ddpg"
     lr_actor: float = 1e-3  # [P]
     lr_critic: float = 1e-3  # [P]
     adam_b1: float = 0.95  # [P]; [R] torch default 0.9
@@ -158,6 +162,8 @@ def _check(cfg: Config) -> Config:
         fail("preset", f"must be one of {sorted(PRESETS)}")
     if cfg.novelty not in NOVELTIES:
         fail("novelty", f"must be one of {list(NOVELTIES)}")
+    if cfg.learner not in LEARNERS:
+        fail("learner", f"must be one of {list(LEARNERS)}")
     if cfg.epsilon_schedule not in EPSILON_SCHEDULES:
         fail("epsilon_schedule", f"must be one of {list(EPSILON_SCHEDULES)}")
     if cfg.n_kinds not in (3, 4):

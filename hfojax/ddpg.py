@@ -8,6 +8,12 @@ and the critic regresses the mixed Monte Carlo / TD target (Hausknecht &
 Stone 2016b, "On-policy vs. off-policy updates for deep reinforcement
 learning").
 
+With a multi-pass critic (``networks.MultiPassCritic``; Bester, Cloete &
+Sodhi 2019, MP-DQN, an option beside the paper's learner) the actor outputs
+only the parameters x(s), the critic one Q_k(s, x_k) per kind, and the greedy
+kind is argmax_k Q_k(s, x(s)) (``policy``): the discrete choice follows the
+critic at once instead of through the actor's scores.
+
 Everything here is pure: the agent is an ``AgentState`` pytree, the networks
 (flax modules) and ``DDPGHyper`` are static, so ``update`` can be jitted
 with them bound by ``functools.partial`` (or as static arguments) and vmapped
@@ -25,6 +31,8 @@ import flax.struct
 import jax
 import jax.numpy as jnp
 import optax
+
+from hfojax import networks
 
 
 @dataclasses.dataclass(frozen=True)
@@ -161,9 +169,31 @@ def first_critic(critic_params: Any, twin: bool) -> Any:
     return jax.tree.map(lambda p: p[0], critic_params) if twin else critic_params
 
 
-def act(actor_params: Any, obs: chex.Array, *, actor: nn.Module) -> chex.Array:
-    """Flat actor outputs [B, action_dim] for obs [B, state_dim] (unclipped)."""
-    return actor.apply(actor_params, obs)
+def multi_pass(critic: nn.Module) -> bool:
+    """Whether ``critic`` is MP-DQN's (a Q per kind) rather than P-DDPG's."""
+    return isinstance(critic, networks.MultiPassCritic)
+
+
+def policy_params(state: AgentState, *, critic: nn.Module, hyper: DDPGHyper) -> Any:
+    """What the greedy policy reads: the actor's parameters; with MP-DQN also the
+    (first) critic's, which picks the kind."""
+    if multi_pass(critic):
+        return {"actor": state.actor_params,
+                "critic": first_critic(state.critic_params, hyper.twin_critics)}
+    return state.actor_params
+
+
+def policy(params: Any, obs: chex.Array, *, actor: nn.Module, critic: nn.Module) -> chex.Array:
+    """The greedy flat action [B, action_dim] for obs [B, state_dim] (unclipped).
+
+    P-DDPG: the actor's output. MP-DQN: the one-hot of argmax_k Q_k(s, x(s))
+    (Bester et al. 2019), then the actor's parameters x(s).
+    """
+    if not multi_pass(critic):
+        return actor.apply(params, obs)
+    x = actor.apply(params["actor"], obs)
+    q = critic.apply(params["critic"], obs, x, method="per_kind")
+    return jnp.concatenate([jax.nn.one_hot(jnp.argmax(q, axis=-1), critic.n_kinds), x], axis=-1)
 
 
 def greedy_kind(flat: chex.Array, n_kinds: int) -> chex.Array:
@@ -184,7 +214,8 @@ def critic_step(
     """One Adam step of the critic on mean_B (Q(s, a) - y)^2 (summed over twins).
 
     y is the mixed target (Hausknecht & Stone 2016b) with Q'(s', mu'(s'))
-    from the target actor and target critic (twins: the smaller of the two).
+    from the target actor and target critic (twins: the smaller of the two;
+    MP-DQN: max_k Q'_k(s', x'(s')), P-DQN and MP-DQN).
     ``batch``: ``obs`` [B, S], ``action`` [B, A], ``next_obs`` [B, S],
     ``terminal`` [B] float (1 = do not bootstrap); ``reward`` and
     ``mc_return`` [B].
@@ -198,8 +229,11 @@ def critic_step(
     chex.assert_equal_shape([terminal, reward, mc_return])
     chex.assert_type([terminal, reward, mc_return], float)
 
-    next_action = actor.apply(state.target_actor_params, next_obs)
     twin = hyper.twin_critics
+    target = state.replace(actor_params=state.target_actor_params,
+                           critic_params=state.target_critic_params)
+    next_action = policy(policy_params(target, critic=critic, hyper=hyper), next_obs,
+                         actor=actor, critic=critic)
     next_q = jnp.min(
         critic_values(critic, state.target_critic_params, next_obs, next_action, twin), axis=0)
     y = jax.lax.stop_gradient(
@@ -242,12 +276,20 @@ def actor_step(
     authors' code), inverted against [lo, hi] (Hausknecht & Stone 2016),
     averaged over the batch (the authors' code: dQ.mean()/da) and pulled back
     through the actor with ``jax.vjp``; the actor minimises -mean Q, so its
-    parameter gradient is vjp(-inverted / B).
+    parameter gradient is vjp(-inverted / B). MP-DQN ascends sum_k Q_k(s, x(s))
+    (P-DQN and MP-DQN, Bester et al. 2019) and inverts against the parameters' bounds
+    (``lo``, ``hi`` are the flat action's; its scores' are dropped).
     """
     chex.assert_rank(obs, 2)
     a, actor_pullback = jax.vjp(lambda p: actor.apply(p, obs), state.actor_params)
     critic_params = first_critic(state.critic_params, hyper.twin_critics)
-    q, critic_pullback = jax.vjp(lambda x: critic.apply(critic_params, obs, x), a)
+    if multi_pass(critic):
+        n_kinds = critic.n_kinds
+        q, critic_pullback = jax.vjp(lambda x: jnp.sum(
+            critic.apply(critic_params, obs, x, method="per_kind"), axis=-1), a)
+        lo, hi = lo[n_kinds:], hi[n_kinds:]
+    else:
+        q, critic_pullback = jax.vjp(lambda x: critic.apply(critic_params, obs, x), a)
     (dq_da,) = critic_pullback(jnp.ones_like(q))
     inverted = invert_gradients(dq_da, a, lo, hi)
     (grads,) = actor_pullback(-inverted / obs.shape[0])

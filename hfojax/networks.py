@@ -18,6 +18,8 @@ import flax.linen as nn
 import jax
 import jax.numpy as jnp
 
+from hfojax import actions
+
 PAPER_HIDDEN: tuple[int, ...] = (1024, 512, 256, 128)
 PAPER_ACTIVATION = "leaky_relu"
 PAPER_INIT_STD = 0.01
@@ -103,6 +105,49 @@ class Critic(nn.Module):
         return q
 
 
+class MultiPassCritic(nn.Module):
+    """Q per discrete action (Bester, Cloete & Sodhi 2019, "Multi-Pass Deep Q-Networks").
+
+    One MLP with ``n_kinds`` outputs. Pass k sees the state and only kind k's
+    parameters (the rest zeroed, ``actions.param_mask``) and yields
+    Q_k(s, x_k), its k-th output, so no kind's value leans on another's
+    parameters. ``per_kind(obs, params)`` -> [B, n_kinds], every pass;
+    ``__call__(obs, flat)`` -> [B], the value of the flat action's kind (the
+    argmax of its scores) with its parameters, one pass: the ``Critic``
+    interface, so the DDPG update serves both.
+    """
+
+    n_kinds: int
+    hidden: tuple[int, ...] = PAPER_HIDDEN
+    activation: str = PAPER_ACTIVATION
+    init_std: float = PAPER_INIT_STD
+
+    def setup(self):
+        self.mlp = MLP(self.hidden, self.n_kinds, self.activation, self.init_std)
+        self.mask = jnp.asarray(actions.param_mask(self.n_kinds))
+
+    def _pass(self, obs, params, kind):
+        """Q_kind(s, x masked to kind) for an int kind [B]."""
+        x = jnp.concatenate([obs, params * self.mask[kind]], axis=-1)
+        return jnp.take_along_axis(self.mlp(x), kind[:, None], axis=1)[:, 0]
+
+    def per_kind(self, obs: chex.Array, params: chex.Array) -> chex.Array:
+        chex.assert_rank([obs, params], 2)
+        chex.assert_axis_dimension(params, 1, self.mask.shape[1])
+        n, k = obs.shape[0], self.n_kinds
+        kinds = jnp.repeat(jnp.arange(k, dtype=jnp.int32), n)
+        q = self._pass(jnp.tile(obs, (k, 1)), jnp.tile(params, (k, 1)), kinds)
+        return q.reshape(k, n).T
+
+    def __call__(self, obs: chex.Array, action: chex.Array) -> chex.Array:
+        chex.assert_rank([obs, action], 2)
+        chex.assert_equal_shape_prefix([obs, action], 1)
+        kind = jnp.argmax(action[:, : self.n_kinds], axis=-1).astype(jnp.int32)
+        q = self._pass(obs, action[:, self.n_kinds:], kind)
+        chex.assert_shape(q, (obs.shape[0],))
+        return q
+
+
 class Predictor(nn.Module):
     """CE forward model P(s, a) -> (s', r) (the paper, Curious Exploration).
 
@@ -178,8 +223,12 @@ def make_critic(
     hidden: tuple[int, ...] = PAPER_HIDDEN,
     activation: str = PAPER_ACTIVATION,
     init_std: float = PAPER_INIT_STD,
-) -> Critic:
-    """The critic with the paper's architecture unless overridden."""
+    multi_pass_kinds: int = 0,
+) -> nn.Module:
+    """The critic with the paper's architecture unless overridden: P-DDPG's Q(s, a), or
+    with ``multi_pass_kinds`` = n_kinds > 0 the MP-DQN critic of that many kinds."""
+    if multi_pass_kinds:
+        return MultiPassCritic(multi_pass_kinds, tuple(hidden), activation, init_std)
     return Critic(tuple(hidden), activation, init_std)
 
 

@@ -158,9 +158,13 @@ class Run:
                            f"({'; '.join(diff)}); only train_iters may change on resume")
         return stored.train_iters
 
+    def _policy_params(self, state):
+        """Every seed's greedy exploiter (`Trainer.policy_params`), leading seed axis."""
+        return jax.vmap(lambda agent: self.trainer.policy_params(agent))(state.exploiter)
+
     def fresh_best(self, state) -> dict:
         """No selection yet: success -1, so the first selection keeps its actor."""
-        return _best(jax.tree.map(jnp.copy, state.exploiter.actor_params),
+        return _best(jax.tree.map(jnp.copy, self._policy_params(state)),
                      np.full(self.seeds, -1.0, np.float32), np.full(self.seeds, -1, np.int64), 0)
 
     def select(self, state, iteration: int, best: dict) -> tuple[dict, np.ndarray]:
@@ -171,14 +175,14 @@ class Run:
         key = jax.random.fold_in(jax.random.fold_in(jax.random.PRNGKey(self.seed), SELECT_STREAM),
                                  iteration)
         counts = self._select_rollout(jax.random.split(key, self.seeds), self.trainer.params,
-                                      state.exploiter.actor_params)
+                                      self._policy_params(state))
         success = (np.asarray(counts["outcomes"])[:, GOAL] / self.config.select_episodes
                    ).astype(np.float32)
         better = success >= best["success"]
         keep = jnp.asarray(better)
         actor_params = jax.tree.map(
             lambda new, old: jnp.where(keep.reshape((-1,) + (1,) * (new.ndim - 1)), new, old),
-            state.exploiter.actor_params, best["actor_params"])
+            self._policy_params(state), best["actor_params"])
         return _best(actor_params, np.where(better, success, best["success"]),
                      np.where(better, iteration, best["iteration"]), iteration), success
 
@@ -192,7 +196,7 @@ class Run:
             raise RunError(f"{self.run_dir!r} keeps no best model (Config.select_episodes = 0)")
         if not os.path.exists(path):
             raise RunError(f"{self.run_dir!r} has no best model yet ({BEST})")
-        target = _best(_zeros(self.state_shapes().exploiter.actor_params),
+        target = _best(_zeros(jax.eval_shape(self._policy_params, self.state_shapes())),
                        np.zeros(self.seeds, np.float32), np.zeros(self.seeds, np.int64), 0)
         best = self._restore(path, target)
         best["actor_params"] = jax.tree.map(jnp.asarray, best["actor_params"])
@@ -211,7 +215,7 @@ class Run:
                 "selection_success": [float(x) for x in best["success"]],
                 "selection_episodes": self.config.select_episodes}
         state, it, first_goal = self.load()
-        return state.exploiter.actor_params, it, {
+        return self._policy_params(state), it, {
             "first_goal_iteration": [int(g) for g in first_goal]}
 
     @staticmethod
@@ -343,7 +347,8 @@ def _complete(row: dict) -> bool:
 
 
 def _best(actor_params, success, iteration, last_iteration) -> dict:
-    """best.msgpack's record: each seed's kept actor, its selection success and
+    """best.msgpack's record: each seed's kept actor (its `Trainer.policy_params`: with
+    MP-DQN the actor and the critic that picks the kind), its selection success and
     iteration, and the iteration of the last selection."""
     return {"actor_params": actor_params, "success": np.asarray(success, np.float32),
             "iteration": np.asarray(iteration, np.int64),

@@ -95,9 +95,14 @@ class Nets(NamedTuple):
 
 
 def make_nets(config: Config, action_dim: int, state_dim: int) -> Nets:
+    """The networks of a config; with `learner = "mp-dqn"` the actors output only the
+    parameters and the critics are multi-pass (`hfojax.ddpg`)."""
+    mp = config.learner == "mp-dqn"
+    actor_dim = actions.n_params(config.n_kinds) if mp else action_dim
     return Nets(
-        actor=networks.make_actor(action_dim, config.hidden, config.activation, config.init_std),
-        critic=networks.make_critic(config.hidden, config.activation, config.init_std),
+        actor=networks.make_actor(actor_dim, config.hidden, config.activation, config.init_std),
+        critic=networks.make_critic(config.hidden, config.activation, config.init_std,
+                                    multi_pass_kinds=config.n_kinds if mp else 0),
         predictor=networks.make_predictor(state_dim, config.predict_delta,
                                           config.predictor_hidden, config.activation,
                                           config.init_std, config.novelty))
@@ -133,6 +138,14 @@ class Trainer:
         self._explorer_update = self._agent_update if c.explorer_episodic else partial(
             self._agent_update, hyper=dataclasses.replace(self.hyper, beta=0.0))
 
+    def policy_params(self, agent: ddpg.AgentState):
+        """The parameters `greedy` reads (`ddpg.policy_params`)."""
+        return ddpg.policy_params(agent, critic=self.nets.critic, hyper=self.hyper)
+
+    def greedy(self, params, obs):
+        """Greedy flat actions [B, A] of obs [B, 59], in the learner's units."""
+        return ddpg.policy(params, obs, actor=self.nets.actor, critic=self.nets.critic)
+
     # --- state -------------------------------------------------------------
     def _example_transition(self):
         f32 = jnp.float32
@@ -166,11 +179,11 @@ class Trainer:
         c = self.config
         k_explore, k_rand, k_random_explorer = jax.random.split(key, 3)
         n = c.n_envs
-        exploit = self.nets.actor.apply(state.exploiter.actor_params, state.obs)
+        exploit = self.greedy(self.policy_params(state.exploiter), state.obs)
         random_flat = jax.random.uniform(k_rand, (n, self.action_dim), minval=self.lo,
                                          maxval=self.hi)
         if c.curiosity:
-            explore = self.nets.actor.apply(state.explorer.actor_params, state.obs)
+            explore = self.greedy(self.policy_params(state.explorer), state.obs)
             if c.explorer_random:
                 p_random = schedules.explorer_random_prob(
                     state.explorer_calls, c.explorer_random_rate, c.explorer_random_floor)
@@ -322,21 +335,29 @@ def make_train(config: Config):
     return train
 
 
+def greedy_policy(config: Config):
+    """`policy(params, key, obs) -> env action` of one observation (`hfojax.rollout`'s
+    convention): the exploiter's greedy action, `params` from `Trainer.policy_params`."""
+    env = HFOEnv(config.n_kinds)
+    nets = make_nets(config, env.action_dim, env.observation_dim)
+
+    def policy(params, _, obs):
+        flat = ddpg.policy(params, obs[None], actor=nets.actor, critic=nets.critic)[0]
+        return to_env_action(config, flat)
+
+    return policy
+
+
 @functools.lru_cache(maxsize=16)
 def evaluation_rollout(config: Config, episodes: int):
-    """`run(key, env_params, actor_params) -> counts` of `episodes` greedy episodes (rollout)."""
-    env = HFOEnv(config.n_kinds)
-    actor = make_nets(config, env.action_dim, env.observation_dim).actor
-
-    def policy(actor_params, _, obs):
-        return to_env_action(config, actor.apply(actor_params, obs[None])[0])
-
-    return make_rollout(env, policy, episodes, max_episode_steps=config.frames_per_trial + 1)
+    """`run(key, env_params, policy_params) -> counts` of `episodes` greedy episodes (rollout)."""
+    return make_rollout(HFOEnv(config.n_kinds), greedy_policy(config), episodes,
+                        max_episode_steps=config.frames_per_trial + 1)
 
 
 @functools.lru_cache(maxsize=16)
 def seeds_rollout(config: Config, episodes: int, one_by_one: bool = False):
-    """`evaluation_rollout` over seeds: `run(keys [N], env_params, actor_params [N, ...])`.
+    """`evaluation_rollout` over seeds: `run(keys [N], env_params, policy_params [N, ...])`.
 
     vmapped (selection, inside training's vmapped seeds), or `one_by_one` with
     `lax.map`: each seed then plays exactly as it would alone (`evaluate`), where

@@ -86,6 +86,17 @@ def test_evaluate_and_render(trained, tmp_path, capsys):
     assert "--seed-index 2 is not in [0, 1]" in capsys.readouterr().err
 
 
+def test_mp_dqn_run_keeps_evaluates_and_renders_its_best(tmp_path, capsys):
+    out = str(tmp_path / "mp")
+    assert cli.main(["train", "--agent", "ddpg-scripted", "--seeds", "1", "--out", out,
+                     *sets({**TINY, "learner": "mp-dqn"})]) == 0
+    assert cli.main(["evaluate", out, "--episodes", "4", "--model", "best"]) == 0
+    assert len(json.load(open(os.path.join(out, "evaluation_best.json")))["success_rate"]) == 1
+    gif = str(tmp_path / "mp.gif")
+    assert cli.main(["render", out, "--episodes", "1", "--model", "best", "--out", gif]) == 0
+    assert os.path.getsize(gif) > 1000
+
+
 def test_exploiter_diagnosis_reads_a_run(trained, capsys):
     diagnosis = load_script("experiments/exploiter_diagnosis.py")
     lines = diagnosis.main([trained, "--seeds", "1", "--episodes", "4"])

@@ -80,7 +80,7 @@ def test_act_and_greedy_kind():
     np.testing.assert_array_equal(ddpg.greedy_kind(flat, N_KINDS), [1, 0])
     assert ddpg.greedy_kind(flat, N_KINDS).dtype == jnp.int32
     state = _init(jax.random.PRNGKey(0))
-    assert ddpg.act(state.actor_params, jnp.zeros((4, S)), actor=ACTOR).shape == (4, A)
+    assert ddpg.policy(state.actor_params, jnp.zeros((4, S)), actor=ACTOR, critic=CRITIC).shape == (4, A)
 
 
 def test_update_finite_changes_params_and_soft_target():
@@ -173,7 +173,7 @@ def test_actor_moves_toward_c_within_bounds():
         s, m = step(s, obs, LO, HI)
         return s, m["actor_loss"]
 
-    act = jax.jit(functools.partial(ddpg.act, actor=ACTOR))
+    act = jax.jit(functools.partial(ddpg.policy, actor=ACTOR, critic=CRITIC))
     a0 = act(state.actor_params, obs)
     state, losses = jax.lax.scan(body, state, None, length=1500)
     a = act(state.actor_params, obs)
@@ -218,3 +218,65 @@ def test_jit_with_static_hyper_arguments():
     new, m = step(new, batch, reward, mc, LO, HI, actor=ACTOR, critic=CRITIC, hyper=HYPER)
     assert int(new.step) == 2 and bool(m["finite"])
     assert step._cache_size() == 1
+
+
+# --- MP-DQN (Bester et al. 2019): a Q per kind, the kind picked by the critic ---------
+MP_ACTOR = networks.make_actor(A - N_KINDS, hidden=SMALL)
+MP_CRITIC = networks.make_critic(hidden=SMALL, multi_pass_kinds=N_KINDS)
+
+
+def _mp_init(key):
+    return ddpg.init(key, actor=MP_ACTOR, critic=MP_CRITIC, hyper=HYPER, state_dim=S,
+                     action_dim=A)
+
+
+def test_multi_pass_critic_passes_are_apart():
+    state = _mp_init(jax.random.PRNGKey(0))
+    obs = jax.random.normal(jax.random.PRNGKey(1), (B, S))
+    x = jax.random.normal(jax.random.PRNGKey(2), (B, A - N_KINDS))
+    per_kind = functools.partial(MP_CRITIC.apply, state.critic_params, method="per_kind")
+    q = per_kind(obs, x)
+    assert q.shape == (B, N_KINDS)
+    # Q_k reads only kind k's parameters: dash (0, 1), turn (2), kick (3, 4).
+    grads = jax.vmap(jax.jacobian(lambda xi, oi: per_kind(oi[None], xi[None])[0]))(x, obs)
+    mask = np.asarray([[1, 1, 0, 0, 0], [0, 0, 1, 0, 0], [0, 0, 0, 1, 1]], bool)
+    assert np.all(np.asarray(grads)[:, ~mask] == 0) and np.all(np.asarray(grads)[:, mask] != 0)
+    # The flat action's value is its kind's pass.
+    for k in range(N_KINDS):
+        flat = jnp.concatenate([jnp.broadcast_to(jax.nn.one_hot(k, N_KINDS), (B, N_KINDS)), x], 1)
+        np.testing.assert_allclose(MP_CRITIC.apply(state.critic_params, obs, flat), q[:, k],
+                                   rtol=1e-5, atol=1e-7)
+
+
+def test_multi_pass_policy_takes_the_critics_argmax():
+    state = _mp_init(jax.random.PRNGKey(0))
+    obs = jax.random.normal(jax.random.PRNGKey(1), (B, S))
+    params = ddpg.policy_params(state, critic=MP_CRITIC, hyper=HYPER)
+    flat = ddpg.policy(params, obs, actor=MP_ACTOR, critic=MP_CRITIC)
+    x = MP_ACTOR.apply(state.actor_params, obs)
+    q = MP_CRITIC.apply(state.critic_params, obs, x, method="per_kind")
+    np.testing.assert_array_equal(ddpg.greedy_kind(flat, N_KINDS), jnp.argmax(q, -1))
+    np.testing.assert_array_equal(flat[:, N_KINDS:], x)
+    # Its value is max_k Q_k: the target's bootstrap.
+    np.testing.assert_allclose(MP_CRITIC.apply(state.critic_params, obs, flat), q.max(-1),
+                               rtol=1e-5, atol=1e-7)
+
+
+def test_multi_pass_update_learns_and_moves_every_kinds_parameters():
+    state = _mp_init(jax.random.PRNGKey(0))
+    batch, reward, mc = _batch(jax.random.PRNGKey(2))
+    step = jax.jit(functools.partial(ddpg.update, actor=MP_ACTOR, critic=MP_CRITIC, hyper=HYPER))
+    new, metrics = step(state, batch, reward, mc, LO, HI)
+    assert bool(metrics["finite"])
+    assert jax.tree.structure(new) == jax.tree.structure(state)
+    # The actor's last layer moves for every kind's parameters (sum_k Q_k), not only the
+    # greedy kind's.
+    out = lambda s: s.actor_params["params"]["MLP_0"]["Dense_2"]["kernel"]  # noqa: E731
+    assert bool(jnp.all(jnp.max(jnp.abs(out(new) - out(state)), axis=0) > 0))
+
+    def body(s, _):
+        s, m = step(s, batch, reward, mc, LO, HI)
+        return s, m["critic_loss"]
+
+    _, losses = jax.lax.scan(body, state, None, length=300)
+    assert float(losses[-1]) < 0.2 * float(losses[0])

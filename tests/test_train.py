@@ -142,6 +142,26 @@ def test_rnd_novelty_agent_trains_with_finite_losses():
     assert float(np.asarray(metrics["intrinsic_mean"]).mean()) > 0.0
 
 
+def test_mp_dqn_learner_trains_and_plays_the_critics_kind():
+    cfg = make_config("quick", "ce-rmr", **{**TINY, "train_iters": 60, "learner": "mp-dqn"})
+    trainer = train_lib.Trainer(cfg)
+    state, metrics = jax.jit(trainer.run, static_argnums=2)(
+        trainer.init(jax.random.PRNGKey(0)), jnp.int32(0), cfg.train_iters)
+    updated = np.asarray(metrics["updated"])
+    assert updated.sum() > 0 and bool(np.all(metrics["finite"]))
+    # The actors output the 5 parameters; the greedy flat action is a one-hot kind, then them.
+    for agent in (state.exploiter, state.explorer):
+        params = trainer.policy_params(agent)
+        x = trainer.nets.actor.apply(params["actor"], state.obs)
+        assert x.shape == (cfg.n_envs, trainer.action_dim - cfg.n_kinds)
+        flat = trainer.greedy(params, state.obs)
+        q = trainer.nets.critic.apply(params["critic"], state.obs, x, method="per_kind")
+        np.testing.assert_array_equal(flat[:, :cfg.n_kinds],
+                                      jax.nn.one_hot(jnp.argmax(q, -1), cfg.n_kinds))
+    assert 0.0 <= train_lib.evaluate(trainer.policy_params(state.exploiter), cfg,
+                                     jax.random.PRNGKey(1), 4)["success_rate"] <= 1.0
+
+
 def test_non_episodic_explorer_bootstraps_through_episode_ends():
     """explorer_episodic=False: the explorer's update sees no terminal and no
     Monte Carlo term (beta 0: any stored return gives the same update); the
