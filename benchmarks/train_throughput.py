@@ -10,6 +10,9 @@ state's size computed from its arrays (replay included). Reports
 - the quick preset with 1, 5 and 15 vmapped seeds: the cost of 15 runs against
   15 times the cost of one,
 - a slice of the paper preset (its networks, 64 updates per iteration).
+
+One configuration alone, e.g. the MP-DQN learner's cost against P-DDPG's:
+    python benchmarks/train_throughput.py --one quick ce-rmr 128 5 100 [p-ddpg|mp-dqn]
 """
 
 from __future__ import annotations
@@ -23,14 +26,15 @@ import sys
 import time
 
 
-def measure(preset: str, agent: str, n_envs: int, seeds: int, iters: int) -> dict:
+def measure(preset: str, agent: str, n_envs: int, seeds: int, iters: int,
+            learner: str = "p-ddpg") -> dict:
     import jax
     import jax.numpy as jnp
 
     from hfojax.config import make_config
     from hfojax.train import Trainer
 
-    cfg = make_config(preset, agent, n_envs=n_envs, warmup_iters=0,
+    cfg = make_config(preset, agent, n_envs=n_envs, warmup_iters=0, learner=learner,
                       replay_capacity=max(make_config(preset, agent).replay_capacity, n_envs))
     trainer = Trainer(cfg)
     keys = jax.random.split(jax.random.PRNGKey(0), seeds)
@@ -50,7 +54,8 @@ def measure(preset: str, agent: str, n_envs: int, seeds: int, iters: int) -> dic
     jax.block_until_ready(m)
     dt = time.perf_counter() - t0
     assert bool(m["updated"].all())
-    return {"preset": preset, "agent": agent, "n_envs": n_envs, "seeds": seeds, "iters": iters,
+    return {"preset": preset, "agent": agent, "learner": learner, "n_envs": n_envs,
+            "seeds": seeds, "iters": iters, "ms_per_iter": 1e3 * dt / iters,
             "env_steps_per_s": iters * n_envs * seeds / dt, "iters_per_s": iters / dt,
             "updates_per_s": iters * cfg.updates_per_iter * seeds / dt,
             "first_call_s": compile_s, "state_mb": state_bytes / 2**20,
@@ -58,9 +63,9 @@ def measure(preset: str, agent: str, n_envs: int, seeds: int, iters: int) -> dic
             "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}
 
 
-def run_one(preset, agent, n_envs, seeds, iters) -> dict:
+def run_one(preset, agent, n_envs, seeds, iters, learner="p-ddpg") -> dict:
     out = subprocess.run([sys.executable, __file__, "--one", preset, agent, str(n_envs),
-                          str(seeds), str(iters)], capture_output=True, text=True)
+                          str(seeds), str(iters), learner], capture_output=True, text=True)
     if out.returncode != 0:
         return {"preset": preset, "agent": agent, "n_envs": n_envs, "seeds": seeds,
                 "error": out.stderr.strip().splitlines()[-1][:200]}
@@ -69,7 +74,7 @@ def run_one(preset, agent, n_envs, seeds, iters) -> dict:
 
 def main():
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--one", nargs=5, help=argparse.SUPPRESS)
+    parser.add_argument("--one", nargs="+", help=argparse.SUPPRESS)
     parser.add_argument("--agent", default="ce-rmr")
     parser.add_argument("--quick-envs", type=int, nargs="+", default=[64, 256, 1024, 4096, 16384])
     parser.add_argument("--seeds", type=int, nargs="+", default=[1, 5, 15])
@@ -78,8 +83,8 @@ def main():
     parser.add_argument("--json")
     args = parser.parse_args()
     if args.one:
-        preset, agent, n_envs, seeds, iters = args.one
-        print(json.dumps(measure(preset, agent, int(n_envs), int(seeds), int(iters))))
+        preset, agent, n_envs, seeds, iters, *learner = args.one  # learner: optional
+        print(json.dumps(measure(preset, agent, int(n_envs), int(seeds), int(iters), *learner)))
         return
     import jax
     print(f"jax {jax.__version__} on {jax.devices()}; {os.cpu_count()} cores; "
