@@ -109,7 +109,8 @@ def test_exploiter_diagnosis_reads_a_run(trained, capsys):
     assert 0.0 <= line["goal_rate"] <= 1.0
     assert set(line["explorer_in_episode"]) == {"intrinsic", "intrinsic_return", "q"}
     assert set(line["q_actions_zero"]) == {"stored", "greedy", "scripted", "scripted_preferred",
-                                           "greedy_kinds"}
+                                           "greedy_kinds", "own_kick", "kick_direction_error"}
+    assert 0.0 <= line["q_actions_zero"]["kick_direction_error"] <= 180.0
     assert sum(line["q_actions_zero"]["greedy_kinds"].values()) <= 4096
     with pytest.raises(SystemExit) as exit_info:
         diagnosis.main([trained, "--seeds", "2"])
