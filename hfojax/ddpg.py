@@ -215,7 +215,7 @@ def critic_step(
 
     y is the mixed target (Hausknecht & Stone 2016b) with Q'(s', mu'(s'))
     from the target actor and target critic (twins: the smaller of the two;
-    MP-DQN: max_k Q'_k(s', x'(s')), P-DQN and MP-DQN).
+    MP-DQN: max_k Q'_k(s', x'(s')), Bester et al. 2019).
     ``batch``: ``obs`` [B, S], ``action`` [B, A], ``next_obs`` [B, S],
     ``terminal`` [B] float (1 = do not bootstrap); ``reward`` and
     ``mc_return`` [B].
@@ -277,8 +277,9 @@ def actor_step(
     averaged over the batch (the authors' code: dQ.mean()/da) and pulled back
     through the actor with ``jax.vjp``; the actor minimises -mean Q, so its
     parameter gradient is vjp(-inverted / B). MP-DQN ascends sum_k Q_k(s, x(s))
-    (P-DQN and MP-DQN, Bester et al. 2019) and inverts against the parameters' bounds
-    (``lo``, ``hi`` are the flat action's; its scores' are dropped).
+    (Bester et al. 2019), so every kind's parameters learn, and inverts against
+    the parameters' bounds (``lo``, ``hi`` are the flat action's; the scores'
+    are dropped).
     """
     chex.assert_rank(obs, 2)
     a, actor_pullback = jax.vjp(lambda p: actor.apply(p, obs), state.actor_params)
@@ -332,9 +333,9 @@ def update(
     ``reward``/``mc_return`` are separate from ``batch`` so one update serves
     the exploiter (extrinsic reward) and the CE explorer (intrinsic reward).
     Metrics (scalars): critic_loss (before the step), q (mean Q(s, a) of the
-    first critic on the batch actions), actor_loss (-mean Q(s, mu(s)) before
-    the actor step), critic/actor_grad_norm (before clipping), finite (all of
-    these finite).
+    first critic on the batch actions), actor_loss (-mean Q(s, mu(s)); MP-DQN:
+    -mean sum_k Q_k; before the actor step), critic/actor_grad_norm (before
+    clipping), finite (all of these finite).
     """
     state, critic_metrics = critic_step(
         state, batch, reward, mc_return, actor=actor, critic=critic, hyper=hyper
