@@ -174,15 +174,16 @@ class Run:
         later, more trained one). Returns the new best and this selection's success."""
         key = jax.random.fold_in(jax.random.fold_in(jax.random.PRNGKey(self.seed), SELECT_STREAM),
                                  iteration)
+        current = self._policy_params(state)
         counts = self._select_rollout(jax.random.split(key, self.seeds), self.trainer.params,
-                                      self._policy_params(state))
+                                      current)
         success = (np.asarray(counts["outcomes"])[:, GOAL] / self.config.select_episodes
                    ).astype(np.float32)
         better = success >= best["success"]
         keep = jnp.asarray(better)
         actor_params = jax.tree.map(
             lambda new, old: jnp.where(keep.reshape((-1,) + (1,) * (new.ndim - 1)), new, old),
-            self._policy_params(state), best["actor_params"])
+            current, best["actor_params"])
         return _best(actor_params, np.where(better, success, best["success"]),
                      np.where(better, iteration, best["iteration"]), iteration), success
 

@@ -376,14 +376,15 @@ def _result(counts) -> dict:
             "shares": result["shares"], "episodes": result["episodes"]}
 
 
-def evaluate(actor_params, config: Config, key, episodes: int) -> dict:
-    """Greedy exploiter episodes in parallel: success rate, steps to goal, outcome shares."""
-    return _result(evaluation_rollout(config, episodes)(key, env_params(config), actor_params))
+def evaluate(policy_params, config: Config, key, episodes: int) -> dict:
+    """Greedy exploiter episodes in parallel: success rate, steps to goal, outcome shares.
+    `policy_params`: `Trainer.policy_params` (P-DDPG: the actor's parameters)."""
+    return _result(evaluation_rollout(config, episodes)(key, env_params(config), policy_params))
 
 
-def evaluate_seeds(actor_params, config: Config, keys, episodes: int) -> list[dict]:
-    """`evaluate` of N seeds' actors (leading axis N) in one program, seed s with keys[s]:
-    the same numbers as `evaluate` of each seed alone."""
+def evaluate_seeds(policy_params, config: Config, keys, episodes: int) -> list[dict]:
+    """`evaluate` of N seeds' exploiters (leading axis N) in one program, seed s with
+    keys[s]: the same numbers as `evaluate` of each seed alone."""
     counts = seeds_rollout(config, episodes, one_by_one=True)(keys, env_params(config),
-                                                                actor_params)
+                                                                policy_params)
     return [_result(jax.tree.map(lambda x: x[s], counts)) for s in range(keys.shape[0])]
