@@ -70,6 +70,9 @@ class Config:
     # the critic's overestimation; it made neither learner steady (RESULTS.md, "Which
     # learner settings help")
     twin_critics: bool = False
+    # Not in the paper: advantage learning for the exploiter's critic (Bellemare et al. 2016),
+    # y - alpha (Q'(s, mu'(s)) - Q'(s, a)), to widen its action gap; 0: off (hfojax.ddpg)
+    advantage_alpha: float = 0.0
     predictor_lr: float = 1e-3  # [R]
     batch_size: int = 32  # [H]; [R] 256
     replay_capacity: int = 500_000  # [H]; [R] 1e6
@@ -203,6 +206,8 @@ def _check(cfg: Config) -> Config:
         v = getattr(cfg, name)
         if not isinstance(v, (int, float)) or v != v or abs(v) == float("inf"):
             fail(name, "must be a finite number")
+    if not isinstance(cfg.advantage_alpha, (int, float)) or not 0.0 <= cfg.advantage_alpha < 1.0:
+        fail("advantage_alpha", "must be in [0, 1)")
     if cfg.rmr_alpha < 0:
         fail("rmr_alpha", "must be >= 0")
     if not -100.0 <= cfg.dash_power_min <= 0.0:

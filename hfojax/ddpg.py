@@ -48,6 +48,9 @@ class DDPGHyper:
     twin_critics: not in the paper: clipped double Q (Fujimoto et al. 2018, TD3,
       sec. 4.1): two critics regress one target built from the smaller of the
       two target critics' Q'(s', mu'(s')); the actor ascends the first critic.
+    advantage_alpha: not in the paper: advantage learning (Bellemare et al. 2016, "Increasing
+      the action gap", eq. 5), y - alpha (V'(s) - Q'(s, a)) with V'(s) = Q'(s, mu'(s)); it
+      widens the gap between the greedy action and the others by 1 / (1 - alpha). 0: off.
     """
 
     lr_actor: float = 1e-3
@@ -59,6 +62,7 @@ class DDPGHyper:
     gamma: float = 0.99
     beta: float = 0.2
     twin_critics: bool = False
+    advantage_alpha: float = 0.0
 
 
 @flax.struct.dataclass
@@ -215,7 +219,8 @@ def critic_step(
 
     y is the mixed target (Hausknecht & Stone 2016b) with Q'(s', mu'(s'))
     from the target actor and target critic (twins: the smaller of the two;
-    MP-DQN: max_k Q'_k(s', x'(s')), Bester et al. 2019).
+    MP-DQN: max_k Q'_k(s', x'(s')), Bester et al. 2019), less
+    alpha (V'(s) - Q'(s, a)) with ``hyper.advantage_alpha`` (Bellemare et al. 2016).
     ``batch``: ``obs`` [B, S], ``action`` [B, A], ``next_obs`` [B, S],
     ``terminal`` [B] float (1 = do not bootstrap); ``reward`` and
     ``mc_return`` [B].
@@ -232,13 +237,19 @@ def critic_step(
     twin = hyper.twin_critics
     target = state.replace(actor_params=state.target_actor_params,
                            critic_params=state.target_critic_params)
-    next_action = policy(policy_params(target, critic=critic, hyper=hyper), next_obs,
-                         actor=actor, critic=critic)
-    next_q = jnp.min(
-        critic_values(critic, state.target_critic_params, next_obs, next_action, twin), axis=0)
-    y = jax.lax.stop_gradient(
-        mixed_target(reward, mc_return, terminal, next_q, hyper.gamma, hyper.beta)
-    )
+    target_policy = policy_params(target, critic=critic, hyper=hyper)
+
+    def target_q(o, a):  # Q'(o, a), the smaller of the twins
+        return jnp.min(critic_values(critic, state.target_critic_params, o, a, twin), axis=0)
+
+    alpha = hyper.advantage_alpha
+    # V'(s') for the bootstrap; with advantage learning V'(s) too, in the same pass.
+    at = jnp.concatenate([next_obs, obs]) if alpha > 0.0 else next_obs
+    value = target_q(at, policy(target_policy, at, actor=actor, critic=critic))
+    y = mixed_target(reward, mc_return, terminal, value[:obs.shape[0]], hyper.gamma, hyper.beta)
+    if alpha > 0.0:
+        y = y - alpha * (value[obs.shape[0]:] - target_q(obs, action))
+    y = jax.lax.stop_gradient(y)
 
     def loss_fn(params):
         q = critic_values(critic, params, obs, action, twin)

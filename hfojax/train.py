@@ -120,7 +120,8 @@ class Trainer:
         self.hyper = ddpg.DDPGHyper(lr_actor=c.lr_actor, lr_critic=c.lr_critic,
                                     adam_b1=c.adam_b1, adam_b2=c.adam_b2, clip_norm=c.clip_norm,
                                     tau=c.tau, gamma=c.gamma, beta=c.beta,
-                                    twin_critics=c.twin_critics)
+                                    twin_critics=c.twin_critics,
+                                    advantage_alpha=c.advantage_alpha)
         self.pred_hyper = curiosity.PredictorHyper(lr=c.predictor_lr, clip_norm=c.clip_norm)
         self.lo, self.hi = actions.bounds(c.n_kinds, c.dash_power_min)
         if c.normalized_actions:
@@ -133,10 +134,10 @@ class Trainer:
                                self.window + math.ceil(c.batch_size / c.n_envs))
         self._agent_update = partial(ddpg.update, actor=self.nets.actor, critic=self.nets.critic,
                                      hyper=self.hyper)
-        # A non-episodic intrinsic return runs across episodes, so it has no Monte Carlo
-        # return to mix in: the explorer's target is pure TD.
-        self._explorer_update = self._agent_update if c.explorer_episodic else partial(
-            self._agent_update, hyper=dataclasses.replace(self.hyper, beta=0.0))
+        # Advantage learning is the exploiter's. A non-episodic intrinsic return runs across
+        # episodes, so it has no Monte Carlo return to mix in: that explorer's target is pure TD.
+        self._explorer_update = partial(self._agent_update, hyper=dataclasses.replace(
+            self.hyper, advantage_alpha=0.0, beta=self.hyper.beta if c.explorer_episodic else 0.0))
 
     def policy_params(self, agent: ddpg.AgentState):
         """The parameters `greedy` reads (`ddpg.policy_params`)."""

@@ -7,6 +7,7 @@ import flax.linen as nn
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
 from hfojax import ddpg, networks
 
@@ -280,3 +281,39 @@ def test_multi_pass_update_learns_and_moves_every_kinds_parameters():
 
     _, losses = jax.lax.scan(body, state, None, length=300)
     assert float(losses[-1]) < 0.2 * float(losses[0])
+
+
+@pytest.mark.parametrize("actor,critic", [(ACTOR, CRITIC), (MP_ACTOR, MP_CRITIC)],
+                         ids=["p-ddpg", "mp-dqn"])
+def test_advantage_learning_target_hand_computed(actor, critic):
+    # y_AL = y - alpha (Q'(s, mu'(s)) - Q'(s, a)) (Bellemare et al. 2016), with the target
+    # networks drawn apart from the online ones so that each term is the target's, and
+    # scaled up (leaky ReLU, zero biases: Q x 1000) so that the correction shows.
+    hyper = dataclasses.replace(HYPER, advantage_alpha=0.9)
+    init = functools.partial(ddpg.init, actor=actor, critic=critic, hyper=hyper, state_dim=S,
+                             action_dim=A)
+    state, other = init(jax.random.PRNGKey(0)), init(jax.random.PRNGKey(7))
+    other = other.replace(critic_params=jax.tree.map(lambda p: 10.0 * p, other.critic_params))
+    state = state.replace(target_actor_params=other.actor_params,
+                          target_critic_params=other.critic_params)
+    batch, reward, mc = _batch(jax.random.PRNGKey(1))
+    if critic is MP_CRITIC:  # the replay stores a one-hot kind as the scores
+        kind = jax.nn.one_hot(jnp.argmax(batch["action"][:, :N_KINDS], -1), N_KINDS)
+        batch = {**batch, "action": batch["action"].at[:, :N_KINDS].set(kind)}
+    target = ddpg.policy_params(other, critic=critic, hyper=hyper)
+
+    def v(obs):
+        return critic.apply(other.critic_params, obs,
+                            ddpg.policy(target, obs, actor=actor, critic=critic))
+
+    y = ddpg.mixed_target(reward, mc, batch["terminal"], v(batch["next_obs"]), hyper.gamma,
+                          hyper.beta)
+    y = y - 0.9 * (v(batch["obs"]) - critic.apply(other.critic_params, batch["obs"],
+                                                  batch["action"]))
+    q = critic.apply(state.critic_params, batch["obs"], batch["action"])
+    _, m = jax.jit(functools.partial(ddpg.critic_step, actor=actor, critic=critic, hyper=hyper))(
+        state, batch, reward, mc)
+    np.testing.assert_allclose(m["critic_loss"], jnp.mean(jnp.square(q - y)), rtol=1e-5)
+    _, m0 = jax.jit(functools.partial(ddpg.critic_step, actor=actor, critic=critic,
+                                      hyper=HYPER))(state, batch, reward, mc)
+    assert not np.isclose(m0["critic_loss"], m["critic_loss"])
