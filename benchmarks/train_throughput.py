@@ -11,8 +11,9 @@ state's size computed from its arrays (replay included). Reports
   15 times the cost of one,
 - a slice of the paper preset (its networks, 64 updates per iteration).
 
-One configuration alone, e.g. the MP-DQN learner's cost against P-DDPG's:
-    python benchmarks/train_throughput.py --one quick ce-rmr 128 5 100 [p-ddpg|mp-dqn]
+One configuration alone, with Config fields changed (values as JSON, else strings),
+e.g. the MP-DQN learner with advantage learning:
+    python benchmarks/train_throughput.py --one quick ce-rmr 128 5 100 learner=mp-dqn advantage_alpha=0.9
 """
 
 from __future__ import annotations
@@ -26,16 +27,16 @@ import sys
 import time
 
 
-def measure(preset: str, agent: str, n_envs: int, seeds: int, iters: int,
-            learner: str = "p-ddpg") -> dict:
+def measure(preset: str, agent: str, n_envs: int, seeds: int, iters: int, **sets) -> dict:
     import jax
     import jax.numpy as jnp
 
     from hfojax.config import make_config
     from hfojax.train import Trainer
 
-    cfg = make_config(preset, agent, n_envs=n_envs, warmup_iters=0, learner=learner,
-                      replay_capacity=max(make_config(preset, agent).replay_capacity, n_envs))
+    cfg = make_config(preset, agent, **{
+        "n_envs": n_envs, "warmup_iters": 0,
+        "replay_capacity": max(make_config(preset, agent).replay_capacity, n_envs), **sets})
     trainer = Trainer(cfg)
     keys = jax.random.split(jax.random.PRNGKey(0), seeds)
     shapes = jax.eval_shape(jax.vmap(trainer.init), keys)
@@ -54,7 +55,7 @@ def measure(preset: str, agent: str, n_envs: int, seeds: int, iters: int,
     jax.block_until_ready(m)
     dt = time.perf_counter() - t0
     assert bool(m["updated"].all())
-    return {"preset": preset, "agent": agent, "learner": learner, "n_envs": n_envs,
+    return {"preset": preset, "agent": agent, "sets": sets, "n_envs": n_envs,
             "seeds": seeds, "iters": iters, "ms_per_iter": 1e3 * dt / iters,
             "env_steps_per_s": iters * n_envs * seeds / dt, "iters_per_s": iters / dt,
             "updates_per_s": iters * cfg.updates_per_iter * seeds / dt,
@@ -63,13 +64,24 @@ def measure(preset: str, agent: str, n_envs: int, seeds: int, iters: int,
             "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}
 
 
-def run_one(preset, agent, n_envs, seeds, iters, learner="p-ddpg") -> dict:
+def run_one(preset, agent, n_envs, seeds, iters) -> dict:
     out = subprocess.run([sys.executable, __file__, "--one", preset, agent, str(n_envs),
-                          str(seeds), str(iters), learner], capture_output=True, text=True)
+                          str(seeds), str(iters)], capture_output=True, text=True)
     if out.returncode != 0:
         return {"preset": preset, "agent": agent, "n_envs": n_envs, "seeds": seeds,
                 "error": out.stderr.strip().splitlines()[-1][:200]}
     return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def _field(text: str) -> tuple[str, object]:
+    """'FIELD=VALUE' -> (FIELD, VALUE parsed as JSON, else the string)."""
+    name, sep, value = text.partition("=")
+    if not sep:
+        raise SystemExit(f"{text!r}: expected FIELD=VALUE")
+    try:
+        return name, json.loads(value)
+    except json.JSONDecodeError:
+        return name, value
 
 
 def main():
@@ -83,8 +95,9 @@ def main():
     parser.add_argument("--json")
     args = parser.parse_args()
     if args.one:
-        preset, agent, n_envs, seeds, iters, *learner = args.one  # learner: optional
-        print(json.dumps(measure(preset, agent, int(n_envs), int(seeds), int(iters), *learner)))
+        preset, agent, n_envs, seeds, iters, *sets = args.one
+        print(json.dumps(measure(preset, agent, int(n_envs), int(seeds), int(iters),
+                                 **dict(_field(s) for s in sets))))
         return
     import jax
     print(f"jax {jax.__version__} on {jax.devices()}; {os.cpu_count()} cores; "

@@ -94,6 +94,9 @@ class Config:
     # [P][R] every episode end stops the intrinsic return. False: non-episodic, as Burda et al.
     # 2018 (RND, sec. 2.3) argue: the explorer bootstraps through episode ends (pure TD, beta 0)
     explorer_episodic: bool = True
+    # Not in the paper: the explorer is also paid w times the extrinsic reward, r_int + w r
+    # (and R_int + w R), so that a goal, which ends its stream of curiosity, can pay; 0: off
+    explorer_extrinsic: float = 0.0
     # --- run length and evaluation ---
     train_iters: int = 78_125  # [P] ~50,000 episodes of ~100 steps at 64 envs
     chunk_iters: int = 2_000  # iterations per compiled chunk (host writes metrics between)
@@ -208,6 +211,8 @@ def _check(cfg: Config) -> Config:
             fail(name, "must be a finite number")
     if not isinstance(cfg.advantage_alpha, (int, float)) or not 0.0 <= cfg.advantage_alpha < 1.0:
         fail("advantage_alpha", "must be in [0, 1)")
+    if not isinstance(cfg.explorer_extrinsic, (int, float)) or not 0.0 <= cfg.explorer_extrinsic < float("inf"):
+        fail("explorer_extrinsic", "must be a finite number >= 0")
     if cfg.rmr_alpha < 0:
         fail("rmr_alpha", "must be >= 0")
     if not -100.0 <= cfg.dash_power_min <= 0.0:

@@ -225,10 +225,14 @@ class Trainer:
                 intrinsic = curiosity.intrinsic_reward(
                     predictor.params, batch["obs"], batch["action"], batch["next_obs"],
                     batch["reward"], predictor=self.nets.predictor)
+            mc_return_int = batch["mc_return_int"]
+            if c.explorer_extrinsic:  # both returns are over the same episode, at one gamma
+                intrinsic = intrinsic + c.explorer_extrinsic * batch["reward"]
+                mc_return_int = mc_return_int + c.explorer_extrinsic * batch["mc_return"]
             explorer_batch = batch if c.explorer_episodic else {
                 **batch, "terminal": jnp.zeros_like(batch["terminal"])}
             explorer, me = self._explorer_update(explorer, explorer_batch, intrinsic,
-                                                 batch["mc_return_int"], self.lo, self.hi)
+                                                 mc_return_int, self.lo, self.hi)
             predictor, pred_loss = curiosity.predictor_update(
                 predictor, batch, batch["reward"], predictor=self.nets.predictor,
                 hyper=self.pred_hyper)

@@ -284,6 +284,7 @@ def no_training(monkeypatch):
     ({"lr_critic": float("nan")}, "lr_critic"),
     ({"select_episodes": -1}, "Config.select_episodes = -1: must be an integer >= 0"),
     ({"advantage_alpha": 1.0}, "Config.advantage_alpha = 1.0: must be in [0, 1)"),
+    ({"explorer_extrinsic": -1}, "Config.explorer_extrinsic = -1: must be a finite number >= 0"),
     ({"scripted_explorer": True}, "Config.scripted_explorer = True: needs curiosity = false"),
 ])
 def test_bad_config_file_is_one_line_and_writes_nothing(values, needle, tmp_path, capsys,

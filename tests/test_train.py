@@ -1,5 +1,8 @@
 """The compiled train loop: finite losses, one trace, vmapped seeds, learning happens."""
 
+import dataclasses
+import functools
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -187,6 +190,33 @@ def test_non_episodic_explorer_bootstraps_through_episode_ends():
         actor=trainer.nets.actor, critic=trainer.nets.critic, hyper=trainer.hyper)
     for a, b in zip(jax.tree.leaves(exploiter), jax.tree.leaves(episodic)):
         np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-7)
+
+
+def test_advantage_learning_is_the_exploiters_and_the_explorer_is_paid_extrinsic():
+    """advantage_alpha reaches the exploiter's update only; explorer_extrinsic = w pays
+    the explorer r_int + w r, with the Monte Carlo return R_int + w R."""
+    cfg = make_config("quick", "ce", **{**TINY, "reward_kind": REWARD_HAND_CRAFTED,
+                                        "advantage_alpha": 0.5, "explorer_extrinsic": 3.0})
+    trainer = train_lib.Trainer(cfg)
+    state, _ = jax.jit(trainer.run, static_argnums=2)(
+        trainer.init(jax.random.PRNGKey(2)), jnp.int32(0), 100)
+    key = jax.random.PRNGKey(4)
+    agents = (state.exploiter, state.explorer, state.predictor, state.replay)
+    (exploiter, explorer, _, _), _ = trainer._update_round(agents, key)
+    batch = trainer.buffer.sample(state.replay, key, cfg.batch_size)
+    assert float(jnp.abs(batch["reward"]).sum()) > 0
+    update = functools.partial(train_lib.ddpg.update, lo=trainer.lo, hi=trainer.hi,
+                               actor=trainer.nets.actor, critic=trainer.nets.critic)
+    assert trainer.hyper.advantage_alpha == 0.5
+    plain = dataclasses.replace(trainer.hyper, advantage_alpha=0.0)
+    expected = {
+        "exploiter": update(state.exploiter, batch, batch["reward"], batch["mc_return"],
+                            hyper=trainer.hyper)[0],
+        "explorer": update(state.explorer, batch, batch["intrinsic"] + 3.0 * batch["reward"],
+                           batch["mc_return_int"] + 3.0 * batch["mc_return"], hyper=plain)[0]}
+    for got, want in ((exploiter, expected["exploiter"]), (explorer, expected["explorer"])):
+        for a, b in zip(jax.tree.leaves(got), jax.tree.leaves(want)):
+            np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-7)
 
 
 def test_scripted_explorer_plays_the_scripted_agent_and_scores():
