@@ -165,18 +165,25 @@ def test_mp_dqn_learner_trains_and_plays_the_critics_kind():
                                      jax.random.PRNGKey(1), 4)["success_rate"] <= 1.0
 
 
-def test_non_episodic_explorer_bootstraps_through_episode_ends():
-    """explorer_episodic=False: the explorer's update sees no terminal and no
-    Monte Carlo term (beta 0: any stored return gives the same update); the
-    exploiter's is unchanged."""
-    cfg = make_config("quick", "ce", **{**TINY, "explorer_episodic": False, "batch_size": 256})
+def _one_update_round(cfg):
+    """A Trainer, its state after 100 iterations, a replay batch, and the exploiter and
+    explorer after one `_update_round` on that batch."""
     trainer = train_lib.Trainer(cfg)
     state, _ = jax.jit(trainer.run, static_argnums=2)(
         trainer.init(jax.random.PRNGKey(2)), jnp.int32(0), 100)
     key = jax.random.PRNGKey(4)
     agents = (state.exploiter, state.explorer, state.predictor, state.replay)
     (exploiter, explorer, _, _), _ = trainer._update_round(agents, key)
-    batch = trainer.buffer.sample(state.replay, key, cfg.batch_size)
+    return trainer, state, trainer.buffer.sample(state.replay, key, cfg.batch_size), (
+        exploiter, explorer)
+
+
+def test_non_episodic_explorer_bootstraps_through_episode_ends():
+    """explorer_episodic=False: the explorer's update sees no terminal and no
+    Monte Carlo term (beta 0: any stored return gives the same update); the
+    exploiter's is unchanged."""
+    cfg = make_config("quick", "ce", **{**TINY, "explorer_episodic": False, "batch_size": 256})
+    trainer, state, batch, (exploiter, explorer) = _one_update_round(cfg)
     assert float(batch["terminal"].sum()) > 0
     hyper = train_lib.ddpg.DDPGHyper(**{**vars(trainer.hyper), "beta": 0.0})
     expected, _ = train_lib.ddpg.update(
@@ -197,13 +204,7 @@ def test_advantage_learning_is_the_exploiters_and_the_explorer_is_paid_extrinsic
     the explorer r_int + w r, with the Monte Carlo return R_int + w R."""
     cfg = make_config("quick", "ce", **{**TINY, "reward_kind": REWARD_HAND_CRAFTED,
                                         "advantage_alpha": 0.5, "explorer_extrinsic": 3.0})
-    trainer = train_lib.Trainer(cfg)
-    state, _ = jax.jit(trainer.run, static_argnums=2)(
-        trainer.init(jax.random.PRNGKey(2)), jnp.int32(0), 100)
-    key = jax.random.PRNGKey(4)
-    agents = (state.exploiter, state.explorer, state.predictor, state.replay)
-    (exploiter, explorer, _, _), _ = trainer._update_round(agents, key)
-    batch = trainer.buffer.sample(state.replay, key, cfg.batch_size)
+    trainer, state, batch, (exploiter, explorer) = _one_update_round(cfg)
     assert float(jnp.abs(batch["reward"]).sum()) > 0
     update = functools.partial(train_lib.ddpg.update, lo=trainer.lo, hi=trainer.hi,
                                actor=trainer.nets.actor, critic=trainer.nets.critic)
