@@ -209,9 +209,10 @@ def _check(cfg: Config) -> Config:
         v = getattr(cfg, name)
         if not isinstance(v, (int, float)) or v != v or abs(v) == float("inf"):
             fail(name, "must be a finite number")
-    if not isinstance(cfg.advantage_alpha, (int, float)) or not 0.0 <= cfg.advantage_alpha < 1.0:
+    alpha, w = cfg.advantage_alpha, cfg.explorer_extrinsic
+    if not isinstance(alpha, (int, float)) or not 0.0 <= alpha < 1.0:
         fail("advantage_alpha", "must be in [0, 1)")
-    if not isinstance(cfg.explorer_extrinsic, (int, float)) or not 0.0 <= cfg.explorer_extrinsic < float("inf"):
+    if not isinstance(w, (int, float)) or not 0.0 <= w < float("inf"):
         fail("explorer_extrinsic", "must be a finite number >= 0")
     if cfg.rmr_alpha < 0:
         fail("rmr_alpha", "must be >= 0")
