@@ -11,7 +11,7 @@ state's size computed from its arrays (replay included). Reports
   15 times the cost of one,
 - a slice of the paper preset (its networks, 64 updates per iteration).
 
-One configuration alone, with Config fields changed (values as JSON, else strings),
+One configuration alone, with Config fields changed (`hfojax train --set`'s syntax),
 e.g. the MP-DQN learner with advantage learning:
     python benchmarks/train_throughput.py --one quick ce-rmr 128 5 100 learner=mp-dqn advantage_alpha=0.9
 """
@@ -73,17 +73,6 @@ def run_one(preset, agent, n_envs, seeds, iters) -> dict:
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
-def _field(text: str) -> tuple[str, object]:
-    """'FIELD=VALUE' -> (FIELD, VALUE parsed as JSON, else the string)."""
-    name, sep, value = text.partition("=")
-    if not sep:
-        raise SystemExit(f"{text!r}: expected FIELD=VALUE")
-    try:
-        return name, json.loads(value)
-    except json.JSONDecodeError:
-        return name, value
-
-
 def main():
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--one", nargs="+", help=argparse.SUPPRESS)
@@ -95,9 +84,11 @@ def main():
     parser.add_argument("--json")
     args = parser.parse_args()
     if args.one:
+        from hfojax.cli import parse_override
+
         preset, agent, n_envs, seeds, iters, *sets = args.one
         print(json.dumps(measure(preset, agent, int(n_envs), int(seeds), int(iters),
-                                 **dict(_field(s) for s in sets))))
+                                 **dict(parse_override(s) for s in sets))))
         return
     import jax
     print(f"jax {jax.__version__} on {jax.devices()}; {os.cpu_count()} cores; "
