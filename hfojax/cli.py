@@ -2,6 +2,7 @@
 
     hfojax train --agent ce-rmr --preset quick --seeds 5 --out runs/ce-rmr
     hfojax train --resume runs/ce-rmr
+    hfojax train --branch runs/ce-rmr --out runs/ce-rmr-al --set advantage_alpha=0.9
     hfojax evaluate runs/ce-rmr --episodes 1000 [--model best]
     hfojax reproduce --preset quick --out runs/quick
     hfojax render runs/ce-rmr --episodes 3 --out agent.gif [--model best]
@@ -69,22 +70,36 @@ def _config_from(args):
     return make_config(args.preset, args.agent, **overrides)
 
 
+def _changed_config(run_dir: str, args):
+    """The config of the run in `run_dir` with this command's --set / --config changes."""
+    from hfojax.runner import read_config
+
+    config, _, _ = read_config(run_dir)
+    if not (args.set or args.config or args.agent or args.preset):
+        return config
+    base = {k: v for k, v in dataclasses.asdict(config).items() if k not in ("agent", "preset")}
+    return _config_from(argparse.Namespace(
+        **{**vars(args), "agent": args.agent or config.agent,
+           "preset": args.preset or config.preset,
+           "set": list(base.items()) + list(args.set or [])}))
+
+
 def cmd_train(args) -> int:
     from hfojax.runner import Run, read_config
 
-    if args.resume:
-        config, seeds, seed = read_config(args.resume)
-        if args.set or args.config or args.agent or args.preset:
-            # The run's config with these changes; Run refuses all but train_iters.
-            base = {k: v for k, v in dataclasses.asdict(config).items()
-                    if k not in ("agent", "preset")}
-            config = _config_from(argparse.Namespace(
-                **{**vars(args), "agent": args.agent or config.agent,
-                   "preset": args.preset or config.preset,
-                   "set": list(base.items()) + list(args.set or [])}))
-        return Run(config, args.resume, seeds, seed, args.devices).train(resume=True)
+    if args.resume and args.branch:
+        raise CliError("--resume and --branch exclude each other")
+    if args.resume:  # Run refuses every change but train_iters
+        _, seeds, seed = read_config(args.resume)
+        return Run(_changed_config(args.resume, args), args.resume, seeds, seed,
+                   args.devices).train(resume=True)
     if not args.out:
         raise CliError("train needs --out DIR (or --resume DIR)")
+    if args.branch:
+        run = Run.branch(args.branch, _changed_config(args.branch, args), args.out,
+                         args.devices)
+        print(f"branched {args.branch} into {args.out}")
+        return run.train(resume=True)
     args.agent, args.preset = args.agent or "ce-rmr", args.preset or "quick"
     config = _config_from(args)
     if any(os.path.exists(os.path.join(args.out, f))
@@ -184,6 +199,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--resume", metavar="DIR",
                    help="continue a run from its last checkpoint; with --set train_iters=N, "
                         "train it to N iterations")
+    p.add_argument("--branch", metavar="DIR",
+                   help="start a new run (--out) from DIR's last checkpoint, with --set changes "
+                        "that keep the training state's shapes (seeds from DIR)")
     p.add_argument("--devices", default=1, metavar="all|N",
                    help="shard the seeds (or, for one seed, the environments) over devices")
     p.set_defaults(func=cmd_train)

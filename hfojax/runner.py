@@ -2,7 +2,8 @@
 
 A run directory holds
   config.json   the Config (and hfojax's version); a resume refuses another one,
-                except a new train_iters (to train longer),
+                except a new train_iters (to train longer); a branch (`Run.branch`)
+                also records the run and iteration it started from, and its changes,
   metrics.csv   one row per chunk per seed, written after each chunk,
   checkpoint.msgpack   the whole training state of every seed (replay included),
                 flax serialisation, written atomically (temp file, fsync, rename)
@@ -25,6 +26,7 @@ import dataclasses
 import io
 import json
 import os
+import shutil
 import signal
 import time
 from typing import Callable
@@ -140,11 +142,18 @@ class Run:
             return sharding.shard_envs(state, self.mesh, self.config.n_envs)
         return sharding.shard_seeds(state, self.mesh)
 
-    def write_config(self) -> None:
+    def write_config(self, branched_from: dict | None = None) -> None:
+        """config.json; a rewrite (a longer resume) keeps the record of a branch's origin."""
+        path = os.path.join(self.run_dir, CONFIG)
+        if branched_from is None and os.path.exists(path):
+            with open(path) as f:
+                branched_from = json.load(f).get("branched_from")
         os.makedirs(self.run_dir, exist_ok=True)
         meta = {"format_version": FORMAT_VERSION, "hfojax": __version__, "seeds": self.seeds,
                 "seed": self.seed, "config": dataclasses.asdict(self.config)}
-        atomic_write(os.path.join(self.run_dir, CONFIG), json.dumps(meta, indent=1).encode())
+        if branched_from is not None:
+            meta["branched_from"] = branched_from
+        atomic_write(path, json.dumps(meta, indent=1).encode())
 
     def check_resumable(self) -> int:
         """The stored train_iters; RunError unless the run directory holds this
@@ -157,6 +166,37 @@ class Run:
             raise RunError(f"{self.run_dir}: the config differs from the run's "
                            f"({'; '.join(diff)}); only train_iters may change on resume")
         return stored.train_iters
+
+    @classmethod
+    def branch(cls, source_dir: str, config: Config, run_dir: str, devices=1) -> "Run":
+        """A new run directory `run_dir` that starts from `source_dir`'s last checkpoint
+        (its state, best model and metrics rows) with `config`, the source's config with
+        changes that keep the training state's shapes (a learner setting, not a network
+        size). Train it with `train(resume=True)`. Without changes the branch continues
+        to the numbers of the source run."""
+        source = cls.open(source_dir)
+        run = cls(config, run_dir, source.seeds, source.seed, devices)
+        if any(os.path.exists(os.path.join(run_dir, f)) for f in (CONFIG, METRICS, CHECKPOINT)):
+            raise RunError(f"{run_dir} already holds a run; branch into another directory")
+        changes = config_diff(source.config, config)
+        if _layout(source.state_shapes()) != _layout(run.state_shapes()):
+            raise RunError(f"branch of {source_dir}: {'; '.join(changes)} changes the training "
+                           f"state's shapes; a branch may change only fields that keep them")
+        _, it, _ = source.load()  # validates the checkpoint before anything is written
+        if config.train_iters < it:
+            raise RunError(f"Config.train_iters = {config.train_iters}: {source_dir} is at "
+                           f"iteration {it}, a branch of it cannot be shorter")
+        os.makedirs(run_dir, exist_ok=True)
+        kept = [CHECKPOINT, METRICS] + (
+            [BEST] if config.select_episodes and source.config.select_episodes else [])
+        for name in kept:
+            if os.path.exists(os.path.join(source_dir, name)):
+                tmp = os.path.join(run_dir, f"{name}.tmp{os.getpid()}")
+                shutil.copyfile(os.path.join(source_dir, name), tmp)
+                os.replace(tmp, os.path.join(run_dir, name))
+        run.truncate_metrics(it)
+        run.write_config({"run": source_dir, "iteration": it, "changes": changes})
+        return run
 
     def _policy_params(self, state):
         """Every seed's greedy exploiter (`Trainer.policy_params`), leading seed axis."""
@@ -359,6 +399,12 @@ def _best(actor_params, success, iteration, last_iteration) -> dict:
 def _zeros(shapes):
     """numpy zeros of a pytree of ShapeDtypeStructs (a restore target)."""
     return jax.tree.map(lambda s: np.zeros(s.shape, s.dtype), shapes)
+
+
+def _layout(shapes):
+    """A pytree of ShapeDtypeStructs as (structure, [(shape, dtype)]), comparable."""
+    leaves, treedef = jax.tree.flatten(shapes)
+    return treedef, [(leaf.shape, leaf.dtype) for leaf in leaves]
 
 
 def _same_shape(a, b):

@@ -169,6 +169,51 @@ def test_reproduce_refuses_a_run_directory_of_another_config(reproduced, capsys)
     assert "batch_size: 16 -> 32" in err and len(err.splitlines()) == 1
 
 
+def test_branch_continues_a_run_with_changed_learner_settings(trained, tmp_path):
+    # A branch without changes continues to the source's numbers: `trained`'s first
+    # 80 iterations equal 40 + a branch trained on to 80.
+    short = str(tmp_path / "short")
+    assert cli.main(["train", "--agent", "ce-rmr", "--seeds", "2", "--out", short,
+                     *sets({**TINY, "train_iters": 40})]) == 0
+    same = str(tmp_path / "same")
+    assert cli.main(["train", "--branch", short, "--out", same, "--set", "train_iters=80"]) == 0
+    assert metrics_without_wall_time(same) == metrics_without_wall_time(trained)[:1 + 2 * 2]
+    # With a change: the rows up to the branch point are the source's, the rest differ,
+    # and config.json records where the branch came from.
+    changed = str(tmp_path / "changed")
+    assert cli.main(["train", "--branch", short, "--out", changed, "--set", "train_iters=80",
+                     "--set", "advantage_alpha=0.5"]) == 0
+    rows = metrics_without_wall_time(changed)
+    assert rows[:3] == metrics_without_wall_time(short) and rows[3:] != \
+        metrics_without_wall_time(same)[3:]
+    meta = json.load(open(os.path.join(changed, "config.json")))
+    assert meta["config"]["advantage_alpha"] == 0.5 and meta["seeds"] == 2
+    assert meta["branched_from"] == {"run": short, "iteration": 40, "changes": [
+        "advantage_alpha: 0.0 -> 0.5", "train_iters: 40 -> 80"]}
+    # a longer resume of the branch keeps that record
+    assert cli.main(["train", "--resume", changed, "--set", "train_iters=120"]) == 0
+    assert json.load(open(os.path.join(changed, "config.json")))["branched_from"] == \
+        meta["branched_from"]
+
+
+@pytest.mark.parametrize("extra, needle", [
+    (["--set", "hidden=[32]"], "changes the training state's shapes"),
+    (["--set", "train_iters=40"], "cannot be shorter"),
+    (["--resume", "x"], "exclude each other"),
+])
+def test_branch_refusals_are_one_line(trained, tmp_path, capsys, extra, needle):
+    out = str(tmp_path / "b")
+    assert cli.main(["train", "--branch", trained, "--out", out, *extra]) == 2
+    err = capsys.readouterr().err.strip()
+    assert needle in err and len(err.splitlines()) == 1
+    assert not os.path.exists(os.path.join(out, "config.json"))
+
+
+def test_branch_into_a_run_directory_is_refused(trained, capsys):
+    assert cli.main(["train", "--branch", trained, "--out", trained]) == 2
+    assert "already holds a run" in capsys.readouterr().err
+
+
 @pytest.mark.parametrize("argv, needle", [
     (["train", "--agent", "nope", "--out", "x"], "invalid choice"),
     (["evaluate", "/nonexistent/run"], "no run directory"),
