@@ -127,6 +127,17 @@ def test_selection_curves_read_a_run(trained, capsys):
     assert len(capsys.readouterr().out.strip().splitlines()) == 2
 
 
+def test_take_off_reads_a_run(trained, capsys):
+    lines = load_script("experiments/take_off.py").main([trained, "--kicks", "1", "--until", "80"])
+    assert [(line["seed"], line["iterations"], len(line["kicks"])) for line in lines] == [
+        (0, 80, 2), (1, 80, 2)]
+    for line in lines:  # the first chunk with a kick, or none
+        chunks = [40 * (i + 1) for i, k in enumerate(line["kicks"]) if k >= 1]
+        assert line["take_off_iteration"] == (chunks[0] if chunks else None)
+        assert line["select_best"] >= line["select_last"] >= 0
+    assert len(capsys.readouterr().out.strip().splitlines()) == 2
+
+
 REPRODUCE_TINY = ["--rounds", "1", "--episodes", "10", *sets({**TINY, "train_iters": 40})]
 
 

@@ -1,0 +1,58 @@
+"""When Curious Exploration takes off, per seed, from run directories' metrics.
+
+    python experiments/take_off.py RUN_DIR [RUN_DIR ...] [--kicks 300] [--until N]
+
+The explorer "takes off" when it heads for the ball and kicks it: the first
+chunk whose accepted kicks (`kicks` in metrics.csv) reach `--kicks` (about 10
+to 60 per chunk of 1,000 iterations before, 1,500 to 7,000 after; RESULTS.md).
+Prints one JSON line per run and seed: that iteration, the first training goal,
+the training goals, the goals of the last chunk, epsilon at the end and the
+greedy selection success (last and best), all up to iteration `--until`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+from hfojax.reproduce import read_metrics
+
+
+def take_off(run_dir: str, kicks: int, until: int | None = None) -> list[dict]:
+    out = []
+    for seed, rows in sorted(read_metrics(run_dir).items()):
+        rows = [r for r in rows if until is None or int(r["iteration"]) <= until]
+        if not rows:
+            raise SystemExit(f"{run_dir}: no metrics rows up to iteration {until}")
+        off = next((int(r["iteration"]) for r in rows if int(r["kicks"]) >= kicks), None)
+        first_goal = int(rows[-1]["first_goal_iteration"])
+        selection = [float(r["select_success"]) for r in rows if r["select_success"] != ""]
+        out.append({
+            "run": run_dir, "seed": seed, "iterations": int(rows[-1]["iteration"]),
+            "take_off_iteration": off, "first_goal_iteration": first_goal if first_goal >= 0
+            else None, "goals": sum(int(r["goals"]) for r in rows),
+            "goals_last_chunk": int(rows[-1]["goals"]), "epsilon": float(rows[-1]["epsilon"]),
+            "select_last": selection[-1] if selection else None,
+            "select_best": max(selection) if selection else None,
+            "kicks": [int(r["kicks"]) for r in rows]})
+    return out
+
+
+def main(argv=None) -> list[dict]:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("run_dirs", nargs="+")
+    parser.add_argument("--kicks", type=int, default=300,
+                        help="accepted kicks in a chunk that mark the take-off")
+    parser.add_argument("--until", type=int, default=None, metavar="N",
+                        help="read the metrics up to iteration N")
+    args = parser.parse_args(argv)
+    if args.kicks < 1:
+        parser.error(f"--kicks: {args.kicks} must be >= 1")
+    lines = [line for d in args.run_dirs for line in take_off(d, args.kicks, args.until)]
+    for line in lines:
+        print(json.dumps(line))
+    return lines
+
+
+if __name__ == "__main__":
+    main()
