@@ -143,11 +143,8 @@ class Run:
         return sharding.shard_seeds(state, self.mesh)
 
     def write_config(self, branched_from: dict | None = None) -> None:
-        """config.json; a rewrite (a longer resume) keeps the record of a branch's origin."""
+        """config.json; `branched_from`: where a branch started (`Run.branch`)."""
         path = os.path.join(self.run_dir, CONFIG)
-        if branched_from is None and os.path.exists(path):
-            with open(path) as f:
-                branched_from = json.load(f).get("branched_from")
         os.makedirs(self.run_dir, exist_ok=True)
         meta = {"format_version": FORMAT_VERSION, "hfojax": __version__, "seeds": self.seeds,
                 "seed": self.seed, "config": dataclasses.asdict(self.config)}
@@ -326,7 +323,8 @@ class Run:
                 if c.train_iters < it:
                     raise RunError(f"Config.train_iters = {c.train_iters}: the run is at "
                                    f"iteration {it}, it cannot be shortened")
-                self.write_config()
+                with open(os.path.join(self.run_dir, CONFIG)) as f:  # a branch's origin stays
+                    self.write_config(json.load(f).get("branched_from"))
             self.truncate_metrics(it)
             log(f"resuming {self.run_dir} at iteration {it}")
         else:
