@@ -52,7 +52,7 @@ class Config:
     activation: str = "leaky_relu"  # [P][H] slope 0.01
     init_std: float = 0.01  # [P][H] N(0, 0.01) weights, zero biases
     predictor_hidden: tuple = (1024, 512, 256, 128)  # [P] (same MLP shape)
-    predict_delta: bool = True  # [F] s' - s learned, s' did not; here s' did (RESULTS.md)
+    predict_delta: bool = True  # [F] s' - s; [P][R] s', which takes off sooner here (RESULTS.md)
     novelty: str = "forward"  # [P] forward model P(s, a); "rnd": Burda et al. 2018 (ALGORITHM.md)
     # --- DDPG ---
     # [P][H] parametrised-action DDPG; "mp-dqn": not in the paper, a Q per discrete action
