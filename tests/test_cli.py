@@ -180,6 +180,7 @@ def test_reproduce_refuses_a_run_directory_of_another_config(reproduced, capsys)
     assert "batch_size: 16 -> 32" in err and len(err.splitlines()) == 1
 
 
+@pytest.mark.slow  # 4 tiny trainings (about 2 min on 2 cores); the resume test covers the mechanism
 def test_branch_continues_a_run_with_changed_learner_settings(trained, tmp_path):
     # A branch without changes continues to the source's numbers: `trained`'s first
     # 80 iterations equal 40 + a branch trained on to 80.
