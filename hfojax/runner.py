@@ -26,7 +26,6 @@ import dataclasses
 import io
 import json
 import os
-import shutil
 import signal
 import time
 from typing import Callable
@@ -188,9 +187,8 @@ class Run:
             [BEST] if config.select_episodes and source.config.select_episodes else [])
         for name in kept:
             if os.path.exists(os.path.join(source_dir, name)):
-                tmp = os.path.join(run_dir, f"{name}.tmp{os.getpid()}")
-                shutil.copyfile(os.path.join(source_dir, name), tmp)
-                os.replace(tmp, os.path.join(run_dir, name))
+                with open(os.path.join(source_dir, name), "rb") as f:
+                    atomic_write(os.path.join(run_dir, name), iter(lambda: f.read(1 << 24), b""))
         run.truncate_metrics(it)
         run.write_config({"run": source_dir, "iteration": it, "changes": changes})
         return run
