@@ -12,23 +12,21 @@ iteration `--until` (default: the whole run).
 from __future__ import annotations
 
 import argparse
-import csv
 import json
-import os
 
+from hfojax.reproduce import read_metrics
 from hfojax.runner import METRICS
 
 
 def curves(run_dir: str, last: int, until: int | None = None) -> list[dict]:
-    with open(os.path.join(run_dir, METRICS)) as f:
-        rows = [r for r in csv.DictReader(f) if r["select_success"] != ""
-                and (until is None or int(r["iteration"]) <= until)]
-    if not rows:
+    by_seed = {seed: [r for r in rows if r["select_success"] != ""
+                      and (until is None or int(r["iteration"]) <= until)]
+               for seed, rows in read_metrics(run_dir).items()}
+    if not any(by_seed.values()):
         raise SystemExit(f"{run_dir}: no selection episodes in {METRICS} "
                          "(Config.select_episodes = 0)")
     out = []
-    for seed in sorted({int(r["seed"]) for r in rows}):
-        mine = [r for r in rows if int(r["seed"]) == seed]
+    for seed, mine in sorted((s, m) for s, m in by_seed.items() if m):
         success = [float(r["select_success"]) for r in mine]
         best = max(range(len(success)), key=lambda i: (success[i], i))
         out.append({"run": run_dir, "seed": seed, "iterations": int(mine[-1]["iteration"]),
