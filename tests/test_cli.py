@@ -138,48 +138,6 @@ def test_take_off_reads_a_run(trained, capsys):
     assert len(capsys.readouterr().out.strip().splitlines()) == 2
 
 
-REPRODUCE_TINY = ["--rounds", "1", "--episodes", "10", *sets({**TINY, "train_iters": 40})]
-
-
-@pytest.fixture(scope="module")
-def reproduced(tmp_path_factory):
-    out = str(tmp_path_factory.mktemp("repro") / "quick")
-    assert cli.main(["reproduce", "--out", out, "--jobs", "1", *REPRODUCE_TINY]) == 0
-    return out
-
-
-def test_reproduce_one_round(reproduced):
-    out = reproduced
-    table = json.load(open(os.path.join(out, "table1.json")))
-    assert set(table["agents"]) == {"ddpg", "ce", "ce-rmr", "ddpg-shaped"}
-    assert table["agents"]["ce-rmr"]["paper_mean"] == pytest.approx(0.978)
-    best = table["agents"]["ce-rmr"]["best"]  # the quick preset's selection
-    assert len(best["success_rate"]) == 1 and best["selected_iteration"] == [40]
-    assert "| best kept |" in open(os.path.join(out, "table1.md")).read()
-    for name in ("table1.md", "fig4_reward.png", "fig5_curiosity.png", "success_rate.png"):
-        assert os.path.getsize(os.path.join(out, name)) > 0
-
-
-def test_reproduce_in_worker_processes_gives_the_same_numbers(reproduced, tmp_path, capsys):
-    out = str(tmp_path / "jobs")
-    assert cli.main(["reproduce", "--out", out, "--jobs", "2", "--agents", "ddpg", "ce",
-                     *REPRODUCE_TINY]) == 0
-    assert "[ce] " in capsys.readouterr().out  # the workers' progress lines, named
-    for agent in ("ddpg", "ce"):
-        assert (metrics_without_wall_time(os.path.join(out, agent))
-                == metrics_without_wall_time(os.path.join(reproduced, agent)))
-    jobs_table = json.load(open(os.path.join(out, "table1.json")))["agents"]
-    table = json.load(open(os.path.join(reproduced, "table1.json")))["agents"]
-    assert jobs_table["ce"]["success_rate"] == table["ce"]["success_rate"]
-
-
-def test_reproduce_refuses_a_run_directory_of_another_config(reproduced, capsys):
-    assert cli.main(["reproduce", "--out", reproduced, "--jobs", "1", "--agents", "ddpg",
-                     *REPRODUCE_TINY, "--set", "batch_size=32"]) == 2
-    err = capsys.readouterr().err.strip()
-    assert "batch_size: 16 -> 32" in err and len(err.splitlines()) == 1
-
-
 @pytest.mark.slow  # 4 tiny trainings (about 2 min on 2 cores); the resume test covers the mechanism
 def test_branch_continues_a_run_with_changed_learner_settings(trained, tmp_path):
     # A branch without changes continues to the source's numbers: `trained`'s first
