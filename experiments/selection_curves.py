@@ -19,14 +19,14 @@ from hfojax.runner import METRICS
 
 
 def curves(run_dir: str, last: int, until: int | None = None) -> list[dict]:
-    by_seed = {seed: [r for r in rows if r["select_success"] != ""
-                      and (until is None or int(r["iteration"]) <= until)]
-               for seed, rows in read_metrics(run_dir).items()}
-    if not any(by_seed.values()):
+    by_seed = {seed: mine for seed, rows in read_metrics(run_dir).items()
+               if (mine := [r for r in rows if r["select_success"] != ""
+                            and (until is None or int(r["iteration"]) <= until)])}
+    if not by_seed:
         raise SystemExit(f"{run_dir}: no selection episodes in {METRICS} "
                          "(Config.select_episodes = 0)")
     out = []
-    for seed, mine in sorted((s, m) for s, m in by_seed.items() if m):
+    for seed, mine in sorted(by_seed.items()):
         success = [float(r["select_success"]) for r in mine]
         best = max(range(len(success)), key=lambda i: (success[i], i))
         out.append({"run": run_dir, "seed": seed, "iterations": int(mine[-1]["iteration"]),

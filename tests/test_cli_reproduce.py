@@ -7,7 +7,7 @@ import os
 import pytest
 
 from hfojax import cli
-from test_cli import TINY, metrics_without_wall_time, sets
+from tiny_runs import TINY, metrics_without_wall_time, sets
 
 REPRODUCE_TINY = ["--rounds", "1", "--episodes", "10", *sets({**TINY, "train_iters": 40})]
 

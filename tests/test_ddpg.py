@@ -187,7 +187,7 @@ def test_actor_moves_toward_c_within_bounds():
     assert bool(jnp.all(err < err0))
     # Bounds respected, up to the overshoot the inverted gradient corrects: Adam at lr
     # 1e-2 dithers about the bound (output 2 reached 1.027, 1.3% of its width, on one
-    # 2-core Xeon), so the same 2% of the width as the tolerance above.
+    # 2-core AMD EPYC), so the same 2% of the width as the tolerance above.
     slack = 0.02 * width
     assert bool(jnp.all(a >= LO - slack)) and bool(jnp.all(a <= HI + slack))
 
