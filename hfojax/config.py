@@ -23,6 +23,7 @@ from hfojax.params import REWARD_BINARY, REWARD_HAND_CRAFTED
 EPSILON_SCHEDULES = ("paper", "reference", "linear")
 NOVELTIES = ("forward", "rnd")
 LEARNERS = ("p-ddpg", "mp-dqn")
+EXPLORER_CHOICES = ("step", "episode")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -97,6 +98,9 @@ class Config:
     # Not in the paper: the explorer is also paid w times the extrinsic reward, r_int + w r
     # (and R_int + w R), so that a goal, which ends its stream of curiosity, can pay; 0: off
     explorer_extrinsic: float = 0.0
+    # [P] who acts is drawn per step: the explorer with probability epsilon. "episode": not in
+    # the paper, drawn once per episode at its start, so each episode is one agent's whole
+    explorer_choice: str = "step"
     # --- run length and evaluation ---
     train_iters: int = 78_125  # [P] ~50,000 episodes of ~100 steps at 64 envs
     chunk_iters: int = 2_000  # iterations per compiled chunk (host writes metrics between)
@@ -170,6 +174,8 @@ def _check(cfg: Config) -> Config:
         fail("novelty", f"must be one of {list(NOVELTIES)}")
     if cfg.learner not in LEARNERS:
         fail("learner", f"must be one of {list(LEARNERS)}")
+    if cfg.explorer_choice not in EXPLORER_CHOICES:
+        fail("explorer_choice", f"must be one of {list(EXPLORER_CHOICES)}")
     if cfg.epsilon_schedule not in EPSILON_SCHEDULES:
         fail("epsilon_schedule", f"must be one of {list(EPSILON_SCHEDULES)}")
     if cfg.n_kinds not in (3, 4):

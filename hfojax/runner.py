@@ -255,10 +255,13 @@ class Run:
             "first_goal_iteration": [int(g) for g in first_goal]}
 
     @staticmethod
-    def _restore(path: str, target):
+    def _restore(path: str, target, upgrade=lambda raw, target: raw):
+        """`target`'s pytree from the file (flax's `from_bytes`), the raw state dict passed
+        through `upgrade` first; RunError if the file does not hold it."""
         try:
             with open(path, "rb") as f:
-                restored = serialization.from_bytes(target, f.read())
+                raw = upgrade(serialization.msgpack_restore(f.read()), target)
+            restored = serialization.from_state_dict(target, raw)
             jax.tree.map(lambda a, b: _same_shape(a, b), target, restored)
         except Exception as exc:  # msgpack / structure errors all mean "corrupt"
             raise RunError(f"{path} is corrupt or truncated ({type(exc).__name__}: "
@@ -277,7 +280,7 @@ class Run:
             raise RunError(f"{self.run_dir!r} has no checkpoint yet ({CHECKPOINT})")
         target = {"state": _zeros(self.state_shapes()), "iteration": np.int64(0),
                   "first_goal": np.zeros(self.seeds, np.int64)}
-        restored = self._restore(path, target)
+        restored = self._restore(path, target, _upgrade_checkpoint)
         state = self.place(jax.tree.map(jnp.asarray, restored["state"]))
         return state, int(restored["iteration"]), np.asarray(restored["first_goal"])
 
@@ -390,6 +393,16 @@ def _best(actor_params, success, iteration, last_iteration) -> dict:
     return {"actor_params": actor_params, "success": np.asarray(success, np.float32),
             "iteration": np.asarray(iteration, np.int64),
             "last_iteration": np.int64(last_iteration)}
+
+
+def _upgrade_checkpoint(raw, target):
+    """A checkpoint written before `TrainState.explorer_acts` existed was made with
+    `Config.explorer_choice = "step"` (its only rule then), which only records that field:
+    it takes the target's (False everywhere)."""
+    state = raw.get("state") if isinstance(raw, dict) else None
+    if isinstance(state, dict) and "explorer_acts" not in state:
+        state["explorer_acts"] = serialization.to_state_dict(target["state"])["explorer_acts"]
+    return raw
 
 
 def _zeros(shapes):

@@ -6,7 +6,8 @@
 
 One iteration (`Trainer.iteration`), read top to bottom:
 1. act: per environment, the explorer with probability epsilon (always during
-   warm-up), else the exploiter's argmax action [P]; without Curious
+   warm-up), else the exploiter's argmax action [P], drawn every step, or with
+   `explorer_choice="episode"` (not in the paper) once at each episode's start; without Curious
    Exploration the "explorer" is a uniformly random action (epsilon-greedy [H]),
    or, with `scripted_explorer` (a diagnosis, not in the paper), the scripted
    agent; the CE explorer itself plays random with probability
@@ -62,6 +63,9 @@ class TrainState:
     obs: jax.Array  # [n_envs, 59]
     epsilon: jax.Array
     explorer_calls: jax.Array  # int32
+    # [n_envs] bool: the explorer played the last step; with explorer_choice "episode" it
+    # plays the episode under way (a step's draw is a fair start for an episode's)
+    explorer_acts: jax.Array
     n_updates: jax.Array  # int32
     key: jax.Array
 
@@ -172,11 +176,15 @@ class Trainer:
             replay=self.buffer.init(item),
             staging=staging.init(example, c.n_envs, self.window),
             env_state=env_state, obs=obs, epsilon=jnp.float32(c.epsilon_start),
-            explorer_calls=jnp.int32(0), n_updates=jnp.int32(0), key=k_run)
+            explorer_calls=jnp.int32(0),
+            explorer_acts=jax.random.uniform(jax.random.fold_in(k_run, 1), (c.n_envs,))
+            < c.epsilon_start,
+            n_updates=jnp.int32(0), key=k_run)
 
     # --- one iteration -----------------------------------------------------
     def _act(self, state: TrainState, key, it):
-        """Behaviour actions [n_envs, A] and how many came from the explorer."""
+        """Behaviour actions [n_envs, A], where the explorer acts [n_envs], and this step's
+        U(0, 1) draws of who acts (per episode: the draws for the episodes that start next)."""
         c = self.config
         k_explore, k_rand, k_random_explorer = jax.random.split(key, 3)
         n = c.n_envs
@@ -194,10 +202,14 @@ class Trainer:
             explore = scripted_actions(c, state.obs)
         else:
             explore = random_flat
-        epsilon = jnp.where(it < self.learn_start, 1.0, state.epsilon)
-        use_explorer = jax.random.uniform(k_explore, (n,)) < epsilon
+        warmup = it < self.learn_start
+        draws = jax.random.uniform(k_explore, (n,))
+        if c.explorer_choice == "episode":
+            use_explorer = state.explorer_acts | warmup
+        else:
+            use_explorer = draws < jnp.where(warmup, 1.0, state.epsilon)
         flat = jnp.where(use_explorer[:, None], explore, exploit)
-        return flat, jnp.sum(use_explorer).astype(jnp.int32)
+        return flat, use_explorer, draws
 
     def _anneal(self, state: TrainState, n_rewarded, n_updates):
         c = self.config
@@ -258,7 +270,7 @@ class Trainer:
         c = self.config
         key, k_act, k_env, k_replay, k_update = jax.random.split(state.key, 5)
 
-        flat, n_explorer = self._act(state, k_act, it)
+        flat, use_explorer, draws = self._act(state, k_act, it)
         obs, env_state, reward, terminated, truncated, info = jax.vmap(
             self.env.step, in_axes=(0, 0, 0, None))(
             jax.random.split(k_env, c.n_envs), state.env_state, to_env_action(c, flat),
@@ -292,11 +304,16 @@ class Trainer:
         n_updates = state.n_updates + jnp.where(learning, c.updates_per_iter, 0).astype(jnp.int32)
         n_rewarded = jnp.sum(reward > 0.0)
         epsilon = self._anneal(state, n_rewarded, n_updates)
+        explorer_acts = use_explorer
+        if c.explorer_choice == "episode":  # the next episode's actor, at the new epsilon
+            explorer_acts = jnp.where(done, draws < epsilon, state.explorer_acts)
 
         new_state = state.replace(
             replay=replay_state, exploiter=exploiter, explorer=explorer, predictor=predictor,
             staging=staged, env_state=env_state, obs=obs, epsilon=epsilon.astype(jnp.float32),
-            explorer_calls=state.explorer_calls + n_explorer, n_updates=n_updates, key=key)
+            explorer_calls=state.explorer_calls + jnp.sum(use_explorer).astype(jnp.int32),
+            explorer_acts=explorer_acts,
+            n_updates=n_updates, key=key)
         outcome = jnp.where(done, info["outcome"], IN_GAME)
         size = self.buffer.size(replay_state)
         metrics = {

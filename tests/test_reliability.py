@@ -20,6 +20,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from flax import serialization
 
 from hfojax import cli, ddpg, golden
 from hfojax import train as train_lib
@@ -286,6 +287,8 @@ def no_training(monkeypatch):
     ({"advantage_alpha": 1.0}, "Config.advantage_alpha = 1.0: must be in [0, 1)"),
     ({"explorer_extrinsic": -1}, "Config.explorer_extrinsic = -1: must be a finite number >= 0"),
     ({"scripted_explorer": True}, "Config.scripted_explorer = True: needs curiosity = false"),
+    ({"explorer_choice": "game"},
+     "Config.explorer_choice = 'game': must be one of ['step', 'episode']"),
 ])
 def test_bad_config_file_is_one_line_and_writes_nothing(values, needle, tmp_path, capsys,
                                                        no_training):
@@ -420,6 +423,25 @@ def test_a_field_missing_from_an_old_config_json_takes_the_config_default(saved_
         json.dump(meta, f)
     assert read_config(saved_run)[0].select_episodes == 200
     assert read_config(run_dir)[0].select_episodes == 0
+
+
+def test_a_checkpoint_from_before_explorer_acts_loads(saved_run, tmp_path):
+    # Checkpoints written before `TrainState.explorer_acts` (explorer_choice "step", which
+    # only records it) lack the field; they load with it False, the rest unchanged.
+    run_dir = copy_run(saved_run, str(tmp_path / "old"))
+    path = os.path.join(run_dir, CHECKPOINT)
+    raw = serialization.msgpack_restore(open(path, "rb").read())
+    del raw["state"]["explorer_acts"]
+    with open(path, "wb") as f:
+        f.write(serialization.msgpack_serialize(raw))
+    config, seeds, seed = read_config(run_dir)
+    old, it, _ = Run(config, run_dir, seeds, seed).load()
+    new, _, _ = Run(config, saved_run, seeds, seed).load()
+    assert it == 40 and old.explorer_acts.shape == (1, config.n_envs)
+    assert not np.any(old.explorer_acts)
+    for a, b in zip(jax.tree.leaves(old.replace(explorer_acts=new.explorer_acts)),
+                    jax.tree.leaves(new)):
+        np.testing.assert_array_equal(a, b)
 
 
 def test_resume_refuses_a_foreign_format_version(saved_run, tmp_path, capsys, no_training):

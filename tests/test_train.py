@@ -234,3 +234,41 @@ def test_scripted_explorer_plays_the_scripted_agent_and_scores():
     expected = actions.normalize(jax.vmap(lambda o: scripted.policy(None, None, o))(obs), 3)
     np.testing.assert_allclose(stored, expected, atol=1e-5)
     assert int(metrics["goals"].sum()) > 0  # the scripted agent scores (0.95 with HFO's rules)
+
+
+def _who_acts(cfg, n_iters):
+    """Per iteration after `cfg`'s warm-up: `explorer_acts` before and after it, the
+    explorer's calls it made, and where an episode ended."""
+    trainer = train_lib.Trainer(cfg)
+
+    def iteration(state, it):
+        new, metrics = trainer.iteration(state, it)
+        return new, (state.explorer_acts, new.explorer_acts,
+                     new.explorer_calls - state.explorer_calls,
+                     metrics["episode_outcome"] != train_lib.IN_GAME)
+
+    start = trainer.learn_start
+    _, out = jax.jit(lambda s: jax.lax.scan(iteration, s, jnp.arange(start + n_iters)))(
+        trainer.init(jax.random.PRNGKey(5)))
+    return (np.asarray(x)[start:] for x in out)
+
+
+@pytest.mark.parametrize("choice", ["step", "episode"])
+def test_explorer_choice_per_step_or_per_episode(choice):
+    """explorer_choice "step" [P]: a fresh draw every step; "episode": the draw made at an
+    episode's start holds until it ends. Either way the explorer plays a share epsilon
+    (0.5 here, no anneal) of what is drawn, and `explorer_acts` is who played."""
+    cfg = make_config("quick", "ddpg", **{
+        **TINY, "explorer_choice": choice, "epsilon_schedule": "paper", "epsilon_start": 0.5,
+        "epsilon_factor": 1.0})
+    before, after, calls, done = _who_acts(cfg, 300)
+    switched = before != after
+    if choice == "episode":
+        np.testing.assert_array_equal(calls, before.sum(-1))  # the episode's actor played
+        assert not np.any(switched & ~done)  # and changes only where an episode ended
+        drawn = after[done]
+    else:
+        np.testing.assert_array_equal(calls, after.sum(-1))
+        assert np.any(switched & ~done)  # mid-episode switches
+        drawn = after.reshape(-1)
+    assert drawn.size > 100 and 0.35 < drawn.mean() < 0.65
