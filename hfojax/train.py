@@ -7,8 +7,8 @@
 One iteration (`Trainer.iteration`), read top to bottom:
 1. act: per environment, the explorer with probability epsilon (always during
    warm-up), else the exploiter's argmax action [P], drawn every step, or with
-   `explorer_choice="episode"` (not in the paper) once at each episode's start; without Curious
-   Exploration the "explorer" is a uniformly random action (epsilon-greedy [H]),
+   `explorer_choice="episode"` (not in the paper) once at each episode's start;
+   without Curious Exploration the "explorer" is a uniformly random action (epsilon-greedy [H]),
    or, with `scripted_explorer` (a diagnosis, not in the paper), the scripted
    agent; the CE explorer itself plays random with probability
    max(floor, 1 - rate * calls) [R];
