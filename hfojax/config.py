@@ -170,14 +170,11 @@ def _check(cfg: Config) -> Config:
         fail("agent", f"must be one of {sorted(AGENTS)}")
     if cfg.preset not in PRESETS:
         fail("preset", f"must be one of {sorted(PRESETS)}")
-    if cfg.novelty not in NOVELTIES:
-        fail("novelty", f"must be one of {list(NOVELTIES)}")
-    if cfg.learner not in LEARNERS:
-        fail("learner", f"must be one of {list(LEARNERS)}")
-    if cfg.explorer_choice not in EXPLORER_CHOICES:
-        fail("explorer_choice", f"must be one of {list(EXPLORER_CHOICES)}")
-    if cfg.epsilon_schedule not in EPSILON_SCHEDULES:
-        fail("epsilon_schedule", f"must be one of {list(EPSILON_SCHEDULES)}")
+    for name, allowed in (("novelty", NOVELTIES), ("learner", LEARNERS),
+                          ("explorer_choice", EXPLORER_CHOICES),
+                          ("epsilon_schedule", EPSILON_SCHEDULES)):
+        if getattr(cfg, name) not in allowed:
+            fail(name, f"must be one of {list(allowed)}")
     if cfg.n_kinds not in (3, 4):
         fail("n_kinds", "must be 3 or 4")
     if cfg.reward_kind not in (REWARD_BINARY, REWARD_HAND_CRAFTED):

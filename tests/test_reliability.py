@@ -28,20 +28,11 @@ from hfojax.config import make_config
 from hfojax.referee import GOAL
 from hfojax.runner import (BEST, CHECKPOINT, CONFIG, LOSSES, METRIC_COLUMNS, METRICS, Run,
                            read_config)
+from tiny_runs import TINY, sets
 
-TINY = {"n_envs": 8, "hidden": [16], "predictor_hidden": [16], "batch_size": 16,
-        "replay_capacity": 2000, "frames_per_trial": 30, "untouched_time": 20,
-        "warmup_iters": 40, "updates_per_iter": 1, "train_iters": 80, "chunk_iters": 40}
 LONG = {**TINY, "train_iters": 400, "chunk_iters": 40}
 CHUNK = TINY["chunk_iters"]
 ENV = {**os.environ, "JAX_PLATFORMS": "cpu"}
-
-
-def sets(values):
-    out = []
-    for k, v in values.items():
-        out += ["--set", f"{k}={json.dumps(v)}"]
-    return out
 
 
 def tiny_config(agent="ddpg", **over):
