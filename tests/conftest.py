@@ -7,9 +7,13 @@ import tempfile
 # optimisation level 0 compiles the tiny training program 1.9 times faster (22.3 s against
 # 41.6 s on a 2-core AMD EPYC; benchmarks/RESULTS.md, "The test run"). It rounds a little
 # differently, so a test compares runs made under the same flags, as every test here does.
+# A flag already in the user's XLA_FLAGS keeps the user's value; the others are added.
 os.environ.setdefault("JAX_PLATFORMS", "cpu")
-os.environ.setdefault("XLA_FLAGS", "--xla_force_host_platform_device_count=4 "
-                                   "--xla_backend_optimization_level=0")
+_xla_flags = os.environ.get("XLA_FLAGS", "").split()
+for _flag in ("--xla_force_host_platform_device_count=4", "--xla_backend_optimization_level=0"):
+    if not any(f.split("=")[0] == _flag.split("=")[0] for f in _xla_flags):
+        _xla_flags.append(_flag)
+os.environ["XLA_FLAGS"] = " ".join(_xla_flags)
 
 # Many tests compile the same tiny training programs, in pytest-xdist's workers and in
 # the subprocesses some of them start (`hfojax train`, `reproduce --jobs`). One persistent
