@@ -17,13 +17,14 @@ import subprocess
 import sys
 import tempfile
 
+TESTS = os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "tests")
 CHILD = r"""
-import json, time, jax, jax.numpy as jnp
+import json, sys, time, jax, jax.numpy as jnp
+sys.path.insert(0, sys.argv[1])
+from tiny_runs import TINY
 from hfojax.config import make_config
 from hfojax.train import Trainer
-c = make_config("quick", "ce-rmr", n_envs=8, hidden=(16,), predictor_hidden=(16,),
-                batch_size=16, replay_capacity=2000, frames_per_trial=30, untouched_time=20,
-                warmup_iters=40, updates_per_iter=1, train_iters=80, chunk_iters=80)
+c = make_config("quick", "ce-rmr", **{**TINY, "chunk_iters": 80})
 tr = Trainer(c)
 chunk = jax.jit(jax.vmap(tr.run, in_axes=(0, None, None)), static_argnums=2)
 state = jax.jit(jax.vmap(tr.init))(jax.random.split(jax.random.PRNGKey(0), 2))
@@ -54,8 +55,8 @@ def measure(flags: str, cache_dir: str | None) -> dict:
         env.update(JAX_COMPILATION_CACHE_DIR=cache_dir,
                    JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS="0",
                    JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES="0")
-    out = subprocess.run([sys.executable, "-c", CHILD], env=env, capture_output=True, text=True,
-                         check=True)
+    out = subprocess.run([sys.executable, "-c", CHILD, TESTS], env=env, capture_output=True,
+                         text=True, check=True)
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
