@@ -121,6 +121,12 @@ def test_take_off_reads_a_run(trained, capsys):
         assert line["take_off_iteration"] == (chunks[0] if chunks else None)
         assert line["select_best"] >= line["select_last"] >= 0
     assert len(capsys.readouterr().out.strip().splitlines()) == 2
+    # --since counts the later chunk alone; the take-off is still looked for from the start
+    after = load_script("experiments/take_off.py").main([trained, "--kicks", "1", "--since", "40"])
+    for line, whole in zip(after, lines):
+        assert len(line["kicks"]) == 1 and line["kicks"][0] == whole["kicks"][1]
+        assert line["goals"] == line["goals_last_chunk"] == whole["goals_last_chunk"]
+        assert line["take_off_iteration"] == whole["take_off_iteration"]
 
 
 @pytest.mark.slow  # 4 tiny trainings (about 2 min on 2 cores); the resume test covers the mechanism
