@@ -1,12 +1,13 @@
 """Greedy success over training, per seed, from run directories' selection episodes.
 
-    python experiments/selection_curves.py RUN_DIR [RUN_DIR ...] [--last 5] [--until N]
+    python experiments/selection_curves.py RUN_DIR [RUN_DIR ...] [--last 5] [--until N] [--png FILE]
 
 Reads `select_success` from each run's metrics.csv (the `select_episodes`
 greedy episodes played after every chunk, `Config.select_episodes`) and
 prints one JSON line per run and seed: the curve, its last value, its best
 value and iteration, and the mean of its last `--last` chunks, all up to
-iteration `--until` (default: the whole run).
+iteration `--until` (default: the whole run). `--png FILE` also draws the
+curves, with the paper's Table 1 means for CE and CE + RMR as dotted lines.
 """
 
 from __future__ import annotations
@@ -14,7 +15,7 @@ from __future__ import annotations
 import argparse
 import json
 
-from hfojax.reproduce import read_metrics
+from hfojax.reproduce import LABELS, PAPER_TABLE1, read_metrics
 from hfojax.runner import METRICS
 
 
@@ -33,8 +34,27 @@ def curves(run_dir: str, last: int, until: int | None = None) -> list[dict]:
                     "last": success[-1], "best": success[best],
                     "best_iteration": int(mine[best]["iteration"]),
                     f"mean_last_{last}": round(sum(success[-last:]) / len(success[-last:]), 4),
-                    "curve": success})
+                    "curve": success, "curve_iterations": [int(r["iteration"]) for r in mine]})
     return out
+
+
+def plot(lines: list[dict], path: str) -> None:
+    """The selection curves, one line per run and seed, against iterations (PNG)."""
+    from hfojax.render import new_figure
+
+    fig = new_figure((6, 4), 100)
+    ax = fig.add_subplot()
+    for line in lines:
+        ax.plot(line["curve_iterations"], line["curve"], lw=1,
+                label=f"{line['run'].rstrip('/').split('/')[-1]}, seed {line['seed']}")
+    for agent, style in (("ce", ":"), ("ce-rmr", "--")):
+        ax.axhline(sum(PAPER_TABLE1[agent]) / 5, ls=style, lw=1, color="grey",
+                   label=f"paper, {LABELS[agent]}")
+    ax.set(xlabel="training iteration", ylabel="greedy success (selection episodes)",
+           ylim=(-0.02, 1.02), title="Greedy success after every chunk")
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path)
 
 
 def main(argv=None) -> list[dict]:
@@ -43,12 +63,15 @@ def main(argv=None) -> list[dict]:
     parser.add_argument("--last", type=int, default=5, help="chunks in the closing mean")
     parser.add_argument("--until", type=int, default=None, metavar="N",
                         help="read the curves up to iteration N")
+    parser.add_argument("--png", metavar="FILE", help="draw the curves into FILE")
     args = parser.parse_args(argv)
     if args.last < 1:
         parser.error(f"--last: {args.last} must be >= 1")
     lines = [line for run_dir in args.run_dirs for line in curves(run_dir, args.last, args.until)]
     for line in lines:
         print(json.dumps(line))
+    if args.png:
+        plot(lines, args.png)
     return lines
 
 

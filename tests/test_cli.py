@@ -103,13 +103,15 @@ def test_exploiter_diagnosis_reads_a_run(trained, capsys):
     assert "--seeds: 2 is not in [0, 1]" in capsys.readouterr().err
 
 
-def test_selection_curves_read_a_run(trained, capsys):
+def test_selection_curves_read_a_run(trained, tmp_path, capsys):
     curves = load_script("experiments/selection_curves.py")
-    lines = curves.main([trained, "--last", "2", "--until", "40"])
-    assert [(line["seed"], len(line["curve"]), line["iterations"]) for line in lines] == [
-        (0, 1, 40), (1, 1, 40)]
+    png = str(tmp_path / "curves.png")
+    lines = curves.main([trained, "--last", "2", "--until", "40", "--png", png])
+    assert [(line["seed"], line["curve_iterations"], line["iterations"]) for line in lines] == [
+        (0, [40], 40), (1, [40], 40)]
     assert all(line["best"] == max(line["curve"]) for line in lines)
     assert len(capsys.readouterr().out.strip().splitlines()) == 2
+    assert os.path.getsize(png) > 1000
 
 
 def test_take_off_reads_a_run(trained, capsys):
@@ -122,7 +124,8 @@ def test_take_off_reads_a_run(trained, capsys):
         assert line["select_best"] >= line["select_last"] >= 0
     assert len(capsys.readouterr().out.strip().splitlines()) == 2
     # --since counts the later chunk alone; the take-off is still looked for from the start
-    after = load_script("experiments/take_off.py").main([trained, "--kicks", "1", "--since", "40"])
+    after = load_script("experiments/take_off.py").main([trained, "--kicks", "1", "--since", "40",
+                                                        "--until", "80"])
     for line, whole in zip(after, lines):
         assert len(line["kicks"]) == 1 and line["kicks"][0] == whole["kicks"][1]
         assert line["goals"] == line["goals_last_chunk"] == whole["goals_last_chunk"]
