@@ -164,7 +164,8 @@ def cmd_render(args) -> int:
     stacked = jax.tree.map(lambda *xs: np.concatenate(xs), *frames)
     n = render.render_episode(stacked, trainer.params, args.out,
                               title=f"{config.agent} exploiter ({args.model})")
-    print(f"wrote {args.out} ({n} frames, {args.episodes} episodes)")
+    episodes = f"{args.episodes} episode" + ("s" if args.episodes != 1 else "")
+    print(f"wrote {args.out} ({n} frames, {episodes})")
     return 0
 
 

@@ -65,6 +65,7 @@ def test_evaluate_and_render(trained, tmp_path, capsys):
     gif = str(tmp_path / "agent.gif")
     assert cli.main(["render", trained, "--episodes", "1", "--out", gif]) == 0
     assert os.path.getsize(gif) > 1000
+    assert capsys.readouterr().out.strip().endswith(" frames, 1 episode)")
     assert cli.main(["render", trained, "--episodes", "1", "--model", "best", "--out", gif]) == 0
     assert os.path.getsize(gif) > 1000
     assert cli.main(["render", trained, "--seed-index", "2", "--out", gif]) == 2
