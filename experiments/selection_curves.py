@@ -7,13 +7,14 @@ greedy episodes played after every chunk, `Config.select_episodes`) and
 prints one JSON line per run and seed: the curve, its last value, its best
 value and iteration, and the mean of its last `--last` chunks, all up to
 iteration `--until` (default: the whole run). `--png FILE` also draws the
-curves, with the paper's Table 1 means for CE and CE + RMR as dotted lines.
+curves, with the paper's Table 1 means for CE (dotted) and CE + RMR (dashed).
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 
 from hfojax.reproduce import LABELS, PAPER_TABLE1, read_metrics
 from hfojax.runner import METRICS
@@ -46,10 +47,10 @@ def plot(lines: list[dict], path: str) -> None:
     ax = fig.add_subplot()
     for line in lines:
         ax.plot(line["curve_iterations"], line["curve"], lw=1,
-                label=f"{line['run'].rstrip('/').split('/')[-1]}, seed {line['seed']}")
+                label=f"{os.path.basename(os.path.normpath(line['run']))}, seed {line['seed']}")
     for agent, style in (("ce", ":"), ("ce-rmr", "--")):
-        ax.axhline(sum(PAPER_TABLE1[agent]) / 5, ls=style, lw=1, color="grey",
-                   label=f"paper, {LABELS[agent]}")
+        paper_mean = sum(PAPER_TABLE1[agent]) / len(PAPER_TABLE1[agent])
+        ax.axhline(paper_mean, ls=style, lw=1, color="grey", label=f"paper, {LABELS[agent]}")
     ax.set(xlabel="training iteration", ylabel="greedy success (selection episodes)",
            ylim=(-0.02, 1.02), title="Greedy success after every chunk")
     ax.legend(fontsize=7)
