@@ -28,8 +28,8 @@ def take_off(run_dir: str, kicks: int, until: int | None = None, since: int = 0)
         off = next((int(r["iteration"]) for r in rows if int(r["kicks"]) >= kicks), None)
         rows = [r for r in rows if int(r["iteration"]) > since]
         if not rows:
-            raise SystemExit(f"{run_dir}: no metrics rows after iteration {since} "
-                             f"up to iteration {until}")
+            upto = "" if until is None else f" up to iteration {until}"
+            raise SystemExit(f"{run_dir}: no metrics rows after iteration {since}{upto}")
         first_goal = int(rows[-1]["first_goal_iteration"])
         selection = [float(r["select_success"]) for r in rows if r["select_success"] != ""]
         out.append({

@@ -131,6 +131,9 @@ def test_take_off_reads_a_run(trained, capsys):
         assert len(line["kicks"]) == 1 and line["kicks"][0] == whole["kicks"][1]
         assert line["goals"] == line["goals_last_chunk"] == whole["goals_last_chunk"]
         assert line["take_off_iteration"] == whole["take_off_iteration"]
+    # an empty window says which one, without an "up to" when --until is not given
+    with pytest.raises(SystemExit, match=r"no metrics rows after iteration 100000$"):
+        load_script("experiments/take_off.py").main([trained, "--since", "100000"])
 
 
 @pytest.mark.slow  # 4 tiny trainings (about 2 min on 2 cores); the resume test covers the mechanism
