@@ -4,7 +4,8 @@ A run directory holds
   config.json   the Config (and hfojax's version); a resume refuses another one,
                 except a new train_iters (to train longer); a branch (`Run.branch`)
                 also records the run and iteration it started from, and its changes,
-  metrics.csv   one row per chunk per seed, written after each chunk,
+  metrics.csv   one row per chunk per seed, written after each chunk (wall_s: the
+                training's seconds since iteration 0, summed over resumes),
   checkpoint.msgpack   the whole training state of every seed (replay included),
                 flax serialisation, written atomically (temp file, fsync, rename)
                 after the metrics of the same chunk,
@@ -284,11 +285,11 @@ class Run:
         state = self.place(jax.tree.map(jnp.asarray, restored["state"]))
         return state, int(restored["iteration"]), np.asarray(restored["first_goal"])
 
-    def truncate_metrics(self, iteration: int) -> None:
-        """Keep the metrics rows up to `iteration` (those of the last checkpoint)."""
+    def truncate_metrics(self, iteration: int) -> list[dict]:
+        """Keep the metrics rows up to `iteration` (those of the last checkpoint); returns them."""
         path = os.path.join(self.run_dir, METRICS)
         if not os.path.exists(path):
-            return
+            return []
         with open(path) as f:
             rows = [r for r in csv.DictReader(f) if _complete(r) and int(r["iteration"]) <= iteration]
         out = io.StringIO()
@@ -296,6 +297,7 @@ class Run:
         writer.writeheader()
         writer.writerows(rows)
         atomic_write(path, out.getvalue().encode())
+        return rows
 
     def append_metrics(self, rows: list[dict]) -> None:
         path = os.path.join(self.run_dir, METRICS)
@@ -326,11 +328,14 @@ class Run:
                                    f"iteration {it}, it cannot be shortened")
                 with open(os.path.join(self.run_dir, CONFIG)) as f:  # a branch's origin stays
                     self.write_config(json.load(f).get("branched_from"))
-            self.truncate_metrics(it)
+            kept = self.truncate_metrics(it)
+            done = sum(int(r["episodes"]) for r in kept)
+            wall_before = float(kept[-1]["wall_s"]) if kept else 0.0
             log(f"resuming {self.run_dir} at iteration {it}")
         else:
             self.write_config()
             state, it, first_goal = self.fresh_state(), 0, np.full(self.seeds, -1, np.int64)
+            done, wall_before = 0, 0.0
         best = None
         if c.select_episodes:
             kept = resume and os.path.exists(os.path.join(self.run_dir, BEST))
@@ -358,7 +363,7 @@ class Run:
                 if best is not None:
                     best, metrics["select_success"] = self.select(state, it + n, best)
                 rows, first_goal = _rows(metrics, it, n, c, first_goal,
-                                         time.perf_counter() - t0)
+                                         wall_before + time.perf_counter() - t0)
                 it += n
                 chunks += 1
                 total_episodes += sum(r["episodes"] for r in rows)
@@ -366,7 +371,7 @@ class Run:
                 if best is not None:
                     self.save_best(best)
                 self.save(state, it, first_goal)
-                log(_progress(c, rows, it, it0, time.perf_counter() - t0, total_episodes))
+                log(_progress(c, rows, it, it0, time.perf_counter() - t0, total_episodes, done))
                 if max_chunks is not None and chunks >= max_chunks:
                     break
         finally:
@@ -471,13 +476,16 @@ def _rows(metrics, start: int, n: int, c: Config, first_goal, wall: float):
     return rows, first_goal
 
 
-def _progress(c: Config, rows, it: int, it0: int, wall: float, total_episodes: int) -> str:
-    """episodes done, goal rate of the last chunk, epsilon, episodes per second, ETA."""
+def _progress(c: Config, rows, it: int, it0: int, wall: float, total_episodes: int,
+              done_before: int) -> str:
+    """Episodes done (since iteration 0, all seeds), goal rate of the last chunk, epsilon,
+    episodes per second and ETA (both from this process's `total_episodes` and `wall`);
+    `done_before`: the episodes of the metrics rows a resumed run started from."""
     episodes = sum(r["episodes"] for r in rows)
     goals = sum(r["goals"] for r in rows)
     rate = (it - it0) / max(wall, 1e-9)
     eta = (c.train_iters - it) / max(rate, 1e-9)
-    return (f"[{c.agent}] it {it}/{c.train_iters}  episodes {total_episodes}  "
+    return (f"[{c.agent}] it {it}/{c.train_iters}  episodes {done_before + total_episodes}  "
             f"goal rate {goals / max(episodes, 1):.3f} (last chunk)  "
             f"epsilon {np.mean([r['epsilon'] for r in rows]):.3f}  "
             f"{total_episodes / max(wall, 1e-9):.0f} episodes/s  ETA {_fmt_time(eta)}")

@@ -27,14 +27,24 @@ def test_train_writes_run_directory(trained, capsys):
     assert len(rows) == 1 + 2 * 2  # header + 2 chunks x 2 seeds
 
 
-def test_resume_continues_to_the_same_numbers(trained, tmp_path):
+def test_resume_continues_to_the_same_numbers(trained, tmp_path, capsys):
     # An uninterrupted run of 120 iterations equals 80 + resume to 120.
     longer = {**TINY, "train_iters": 120}
     full = str(tmp_path / "full")
+
+    def episodes_done():  # of the last progress line: since iteration 0, resumed or not
+        last = capsys.readouterr().out.strip().splitlines()[-1]
+        return int(last.split("  episodes ")[1].split()[0])
+
     assert cli.main(["train", "--agent", "ce-rmr", "--seeds", "2", "--out", full,
                      *sets(longer)]) == 0
+    full_episodes = episodes_done()
     assert cli.main(["train", "--resume", trained, "--set", "train_iters=120"]) == 0
+    assert episodes_done() == full_episodes > 0
     assert metrics_without_wall_time(full) == metrics_without_wall_time(trained)
+    with open(os.path.join(trained, METRICS)) as f:  # wall_s sums the resumed run's time
+        walls = [float(line.split(",")[-1]) for line in f.read().splitlines()[1:]]
+    assert walls == sorted(walls) and walls[-1] > walls[-3] > 0
     # the selection's best actors too (the quick preset keeps one per seed)
     assert open(os.path.join(full, BEST), "rb").read() == open(os.path.join(trained, BEST),
                                                                 "rb").read()
