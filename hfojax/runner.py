@@ -3,7 +3,9 @@
 A run directory holds
   config.json   the Config (and hfojax's version); a resume refuses another one,
                 except a new train_iters (to train longer); a branch (`Run.branch`)
-                also records the run and iteration it started from, and its changes,
+                also records the run and iteration it started from, and its changes;
+                `platform` is where it was started (`platform()`), and a resume
+                elsewhere is noted in the log and appended to `platform_changes`,
   metrics.csv   one row per chunk per seed, written after each chunk (wall_s: the
                 training's seconds since iteration 0, summed over resumes),
   checkpoint.msgpack   the whole training state of every seed (replay included),
@@ -45,6 +47,20 @@ CONFIG, METRICS, CHECKPOINT, BEST = (
     "config.json", "metrics.csv", "checkpoint.msgpack", "best.msgpack")
 EVALUATION = {"last": "evaluation.json", "best": "evaluation_best.json"}
 FORMAT_VERSION = 1
+KEPT_META = ("branched_from", "platform", "platform_changes")  # kept when config.json is rewritten
+
+
+def platform() -> str:
+    """Where the numbers are computed: JAX's backend and device kind and, on a CPU, the
+    cores this process may use, which size XLA's thread pool. The same checkpoint
+    resumed on 1 and on 2 CPU cores parts within 1,000 iterations (RESULTS.md)."""
+    device = jax.devices()[0]
+    out = f"{device.platform}:{device.device_kind}"
+    if device.platform == "cpu":
+        cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") \
+            else os.cpu_count()
+        out += f":{cores} cores"
+    return out
 SELECT_STREAM = 0x5E1EC7  # folded into the base seed: selection keys apart from training's
 
 METRIC_COLUMNS = (
@@ -142,15 +158,31 @@ class Run:
             return sharding.shard_envs(state, self.mesh, self.config.n_envs)
         return sharding.shard_seeds(state, self.mesh)
 
-    def write_config(self, branched_from: dict | None = None) -> None:
-        """config.json; `branched_from`: where a branch started (`Run.branch`)."""
+    def write_config(self, kept: dict | None = None) -> None:
+        """config.json, on this platform; `kept`: a stored config.json whose KEPT_META
+        fields stay (a branch's origin, the platform it started on and its changes)."""
         path = os.path.join(self.run_dir, CONFIG)
         os.makedirs(self.run_dir, exist_ok=True)
         meta = {"format_version": FORMAT_VERSION, "hfojax": __version__, "seeds": self.seeds,
-                "seed": self.seed, "config": dataclasses.asdict(self.config)}
-        if branched_from is not None:
-            meta["branched_from"] = branched_from
+                "seed": self.seed, "config": dataclasses.asdict(self.config),
+                "platform": platform()}
+        meta.update({k: v for k, v in (kept or {}).items() if k in KEPT_META})
         atomic_write(path, json.dumps(meta, indent=1).encode())
+
+    def note_platform(self, meta: dict, iteration: int, log: Callable[[str], None]) -> bool:
+        """On a resume: whether this platform differs from the run's latest (then noted in
+        the log and appended to meta's `platform_changes`). A run whose config.json
+        predates the record is not checked."""
+        latest = ([meta.get("platform")] + [c["platform"] for c in
+                                             meta.get("platform_changes", [])])[-1]
+        now = platform()
+        if latest in (None, now):
+            return False
+        log(f"note: {self.run_dir} ran on {latest} up to iteration {iteration}; on {now} it "
+            f"goes on to other numbers than it would have there (RESULTS.md)")
+        meta["platform_changes"] = meta.get("platform_changes", []) + [
+            {"iteration": iteration, "platform": now}]
+        return True
 
     def check_resumable(self) -> int:
         """The stored train_iters; RunError unless the run directory holds this
@@ -191,7 +223,8 @@ class Run:
                 with open(os.path.join(source_dir, name), "rb") as f:
                     atomic_write(os.path.join(run_dir, name), iter(lambda: f.read(1 << 24), b""))
         run.truncate_metrics(it)
-        run.write_config({"run": source_dir, "iteration": it, "changes": changes})
+        run.write_config({"branched_from": {"run": source_dir, "iteration": it,
+                                            "changes": changes}})
         return run
 
     def _policy_params(self, state):
@@ -322,12 +355,14 @@ class Run:
         if resume:
             stored_iters = self.check_resumable()
             state, it, first_goal = self.load()
-            if c.train_iters != stored_iters:  # training longer: record the new length
-                if c.train_iters < it:
-                    raise RunError(f"Config.train_iters = {c.train_iters}: the run is at "
-                                   f"iteration {it}, it cannot be shortened")
-                with open(os.path.join(self.run_dir, CONFIG)) as f:  # a branch's origin stays
-                    self.write_config(json.load(f).get("branched_from"))
+            if c.train_iters < it:
+                raise RunError(f"Config.train_iters = {c.train_iters}: the run is at "
+                               f"iteration {it}, it cannot be shortened")
+            with open(os.path.join(self.run_dir, CONFIG)) as f:
+                meta = {"platform": None, **json.load(f)}  # older runs: platform unknown
+            moved = self.note_platform(meta, it, log)
+            if moved or c.train_iters != stored_iters:  # record the new length or platform
+                self.write_config(meta)
             kept = self.truncate_metrics(it)
             done = sum(int(r["episodes"]) for r in kept)
             wall_before = float(kept[-1]["wall_s"]) if kept else 0.0

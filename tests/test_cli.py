@@ -6,7 +6,7 @@ import os
 
 import pytest
 
-from hfojax import cli
+from hfojax import cli, runner
 from hfojax.runner import BEST, CHECKPOINT, METRICS
 from scripts import load_script
 from tiny_runs import TINY, metrics_without_wall_time, sets
@@ -32,15 +32,27 @@ def test_resume_continues_to_the_same_numbers(trained, tmp_path, capsys):
     longer = {**TINY, "train_iters": 120}
     full = str(tmp_path / "full")
 
-    def episodes_done():  # of the last progress line: since iteration 0, resumed or not
-        last = capsys.readouterr().out.strip().splitlines()[-1]
-        return int(last.split("  episodes ")[1].split()[0])
+    def episodes_done(out):  # of the last progress line: since iteration 0, resumed or not
+        return int(out.strip().splitlines()[-1].split("  episodes ")[1].split()[0])
 
     assert cli.main(["train", "--agent", "ce-rmr", "--seeds", "2", "--out", full,
                      *sets(longer)]) == 0
-    full_episodes = episodes_done()
+    full_episodes = episodes_done(capsys.readouterr().out)
+    # the run says where it ran; a resume elsewhere is noted and recorded (here: faked)
+    config_path = os.path.join(trained, "config.json")
+    with open(config_path) as f:
+        meta = json.load(f)
+    assert meta["platform"] == runner.platform()
+    with open(config_path, "w") as f:
+        json.dump({**meta, "platform": "cpu:cpu:64 cores"}, f)
     assert cli.main(["train", "--resume", trained, "--set", "train_iters=120"]) == 0
-    assert episodes_done() == full_episodes > 0
+    out = capsys.readouterr().out
+    assert f"ran on cpu:cpu:64 cores up to iteration 80; on {runner.platform()}" in out
+    with open(config_path) as f:
+        meta = json.load(f)
+    assert meta["platform"] == "cpu:cpu:64 cores" and meta["platform_changes"] == [
+        {"iteration": 80, "platform": runner.platform()}]
+    assert episodes_done(out) == full_episodes > 0
     assert metrics_without_wall_time(full) == metrics_without_wall_time(trained)
     with open(os.path.join(trained, METRICS)) as f:  # wall_s sums the resumed run's time
         walls = [float(line.split(",")[-1]) for line in f.read().splitlines()[1:]]
