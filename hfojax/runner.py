@@ -49,6 +49,14 @@ EVALUATION = {"last": "evaluation.json", "best": "evaluation_best.json"}
 FORMAT_VERSION = 1
 KEPT_META = ("branched_from", "platform", "platform_changes")  # kept when config.json is rewritten
 
+SELECT_STREAM = 0x5E1EC7  # folded into the base seed: selection keys apart from training's
+
+METRIC_COLUMNS = (
+    "seed", "chunk", "iteration", "env_steps", "episodes", "goals", "goal_rate", "outs",
+    "timeouts", "kicks", "mean_return", "mean_length", "epsilon", "critic_loss", "actor_loss", "q",
+    "explorer_critic_loss", "predictor_loss", "intrinsic_mean", "replay_size",
+    "replay_mean_return", "select_success", "first_goal_iteration", "wall_s")
+
 
 def platform() -> str:
     """Where the numbers are computed: JAX's backend and device kind and, on a CPU, the
@@ -61,13 +69,6 @@ def platform() -> str:
             else os.cpu_count()
         out += f":{cores} cores"
     return out
-SELECT_STREAM = 0x5E1EC7  # folded into the base seed: selection keys apart from training's
-
-METRIC_COLUMNS = (
-    "seed", "chunk", "iteration", "env_steps", "episodes", "goals", "goal_rate", "outs",
-    "timeouts", "kicks", "mean_return", "mean_length", "epsilon", "critic_loss", "actor_loss", "q",
-    "explorer_critic_loss", "predictor_loss", "intrinsic_mean", "replay_size",
-    "replay_mean_return", "select_success", "first_goal_iteration", "wall_s")
 
 
 class RunError(Exception):
