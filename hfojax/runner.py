@@ -174,8 +174,7 @@ class Run:
         """On a resume: whether this platform differs from the run's latest (then noted in
         the log and appended to meta's `platform_changes`). A run whose config.json
         predates the record is not checked."""
-        latest = ([meta.get("platform")] + [c["platform"] for c in
-                                             meta.get("platform_changes", [])])[-1]
+        latest = (meta.get("platform_changes") or [meta])[-1].get("platform")
         now = platform()
         if latest in (None, now):
             return False
@@ -364,9 +363,9 @@ class Run:
             moved = self.note_platform(meta, it, log)
             if moved or c.train_iters != stored_iters:  # record the new length or platform
                 self.write_config(meta)
-            kept = self.truncate_metrics(it)
-            done = sum(int(r["episodes"]) for r in kept)
-            wall_before = float(kept[-1]["wall_s"]) if kept else 0.0
+            earlier = self.truncate_metrics(it)
+            done = sum(int(r["episodes"]) for r in earlier)
+            wall_before = float(earlier[-1]["wall_s"]) if earlier else 0.0
             log(f"resuming {self.run_dir} at iteration {it}")
         else:
             self.write_config()
