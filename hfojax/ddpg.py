@@ -235,9 +235,6 @@ def critic_step(
     chex.assert_type([terminal, reward, mc_return], float)
 
     twin = hyper.twin_critics
-    target = state.replace(actor_params=state.target_actor_params,
-                           critic_params=state.target_critic_params)
-    target_policy = policy_params(target, critic=critic, hyper=hyper)
 
     def target_q(o, a):  # Q'(o, a), the smaller of the twins
         return jnp.min(critic_values(critic, state.target_critic_params, o, a, twin), axis=0)
@@ -245,7 +242,17 @@ def critic_step(
     alpha = hyper.advantage_alpha
     # V'(s') for the bootstrap; with advantage learning V'(s) too, in the same pass.
     at = jnp.concatenate([next_obs, obs]) if alpha > 0.0 else next_obs
-    value = target_q(at, policy(target_policy, at, actor=actor, critic=critic))
+    if multi_pass(critic) and not twin:
+        # max_k Q'_k: the passes that pick the greedy kind give its value (twins need
+        # the other critic's value at that kind, the pass below).
+        x = actor.apply(state.target_actor_params, at)
+        value = jnp.max(critic.apply(state.target_critic_params, at, x, method="per_kind"),
+                        axis=-1)
+    else:
+        target = state.replace(actor_params=state.target_actor_params,
+                               critic_params=state.target_critic_params)
+        target_policy = policy_params(target, critic=critic, hyper=hyper)
+        value = target_q(at, policy(target_policy, at, actor=actor, critic=critic))
     y = mixed_target(reward, mc_return, terminal, value[:obs.shape[0]], hyper.gamma, hyper.beta)
     if alpha > 0.0:
         y = y - alpha * (value[obs.shape[0]:] - target_q(obs, action))

@@ -1,0 +1,19 @@
+#!/usr/bin/env bash
+# The whole training loop, this checkout against a git revision, in one command: one
+# `train_throughput.py --one` process per core side by side, then with the cores swapped,
+# PAIRS times; prints ms per iteration. Read the ratio within a pair.
+#   benchmarks/against_revision.sh REV PAIRS quick ce-rmr 128 5 100 [FIELD=VALUE ...]
+# Needs cores 0 and 1. REV is checked out in a temporary git worktree.
+set -euo pipefail
+rev=$1; pairs=$2; shift 2; args=("$@")
+root=$(cd "$(dirname "$0")/.." && pwd)
+old=$(mktemp -d); trap 'git -C "$root" worktree remove --force "$old"' EXIT
+git -C "$root" worktree add --detach -q "$old" "$rev"
+one() {  # label, source tree, core
+  PYTHONPATH=$2 taskset -c "$3" python "$root/benchmarks/train_throughput.py" --one "${args[@]}" \
+    | tail -1 | python -c "import json, sys; print('$1 core $3:', round(json.load(sys.stdin)['ms_per_iter'], 1), 'ms per iteration')"
+}
+for ((p = 0; p < pairs; p++)); do
+  one "$rev" "$old" 0 & one checkout "$root" 1 & wait
+  one "$rev" "$old" 1 & one checkout "$root" 0 & wait
+done
