@@ -187,6 +187,14 @@ def policy_params(state: AgentState, *, critic: nn.Module, hyper: DDPGHyper) -> 
     return state.actor_params
 
 
+def kind_values(params: Any, obs: chex.Array, *, actor: nn.Module,
+                critic: nn.Module) -> tuple[chex.Array, chex.Array]:
+    """MP-DQN's greedy passes: the actor's parameters x(s) [B, P] and every kind's
+    Q_k(s, x(s)) [B, n_kinds] (Bester et al. 2019), from ``policy_params``."""
+    x = actor.apply(params["actor"], obs)
+    return x, critic.apply(params["critic"], obs, x, method="per_kind")
+
+
 def policy(params: Any, obs: chex.Array, *, actor: nn.Module, critic: nn.Module) -> chex.Array:
     """The greedy flat action [B, action_dim] for obs [B, state_dim] (unclipped).
 
@@ -195,8 +203,7 @@ def policy(params: Any, obs: chex.Array, *, actor: nn.Module, critic: nn.Module)
     """
     if not multi_pass(critic):
         return actor.apply(params, obs)
-    x = actor.apply(params["actor"], obs)
-    q = critic.apply(params["critic"], obs, x, method="per_kind")
+    x, q = kind_values(params, obs, actor=actor, critic=critic)
     return jnp.concatenate([jax.nn.one_hot(jnp.argmax(q, axis=-1), critic.n_kinds), x], axis=-1)
 
 
@@ -235,6 +242,9 @@ def critic_step(
     chex.assert_type([terminal, reward, mc_return], float)
 
     twin = hyper.twin_critics
+    target = state.replace(actor_params=state.target_actor_params,
+                           critic_params=state.target_critic_params)
+    target_policy = policy_params(target, critic=critic, hyper=hyper)
 
     def target_q(o, a):  # Q'(o, a), the smaller of the twins
         return jnp.min(critic_values(critic, state.target_critic_params, o, a, twin), axis=0)
@@ -245,13 +255,8 @@ def critic_step(
     if multi_pass(critic) and not twin:
         # max_k Q'_k: the passes that pick the greedy kind give its value (twins need
         # the other critic's value at that kind, the pass below).
-        x = actor.apply(state.target_actor_params, at)
-        value = jnp.max(critic.apply(state.target_critic_params, at, x, method="per_kind"),
-                        axis=-1)
+        value = jnp.max(kind_values(target_policy, at, actor=actor, critic=critic)[1], axis=-1)
     else:
-        target = state.replace(actor_params=state.target_actor_params,
-                               critic_params=state.target_critic_params)
-        target_policy = policy_params(target, critic=critic, hyper=hyper)
         value = target_q(at, policy(target_policy, at, actor=actor, critic=critic))
     y = mixed_target(reward, mc_return, terminal, value[:obs.shape[0]], hyper.gamma, hyper.beta)
     if alpha > 0.0:
