@@ -89,6 +89,11 @@ def atomic_write(path: str, data) -> None:
 
 def read_config(run_dir: str) -> tuple[Config, int, int]:
     """(config, seeds, base seed) of a run directory; RunError if it is not one."""
+    return _parse_meta(run_dir, _read_meta(run_dir))
+
+
+def _read_meta(run_dir: str) -> dict:
+    """config.json of a run directory as stored, its format checked; RunError if it is not one."""
     path = os.path.join(run_dir, CONFIG)
     if not os.path.isdir(run_dir):
         raise RunError(f"no run directory {run_dir!r}")
@@ -104,10 +109,14 @@ def read_config(run_dir: str) -> tuple[Config, int, int]:
     if meta.get("format_version") != FORMAT_VERSION:
         raise RunError(f"{path} is from another hfojax version (format "
                        f"{meta.get('format_version')!r}, this one reads {FORMAT_VERSION})")
+    return meta
+
+
+def _parse_meta(run_dir: str, meta: dict) -> tuple[Config, int, int]:
     try:
         return from_dict(meta["config"]), int(meta["seeds"]), int(meta["seed"])
     except (KeyError, TypeError, ValueError) as exc:
-        raise RunError(f"{path}: bad config ({exc})") from None
+        raise RunError(f"{os.path.join(run_dir, CONFIG)}: bad config ({exc})") from None
 
 
 # A resumed run may be given more iterations: nothing but the loop's bound reads
@@ -184,17 +193,18 @@ class Run:
             {"iteration": iteration, "platform": now}]
         return True
 
-    def check_resumable(self) -> int:
-        """The stored train_iters; RunError unless the run directory holds this
-        config, seeds and base seed. Only `train_iters` may differ (EXTENDABLE)."""
-        stored, seeds, seed = read_config(self.run_dir)
+    def check_resumable(self) -> tuple[Config, dict]:
+        """The stored config and config.json as stored; RunError unless the run directory
+        holds this config, seeds and base seed. Only `train_iters` may differ (EXTENDABLE)."""
+        meta = _read_meta(self.run_dir)
+        stored, seeds, seed = _parse_meta(self.run_dir, meta)
         diff = config_diff(stored, self.config, ignore=EXTENDABLE)
         if (seeds, seed) != (self.seeds, self.seed):
             diff.append(f"seeds, seed: {seeds}, {seed} -> {self.seeds}, {self.seed}")
         if diff:
             raise RunError(f"{self.run_dir}: the config differs from the run's "
                            f"({'; '.join(diff)}); only train_iters may change on resume")
-        return stored.train_iters
+        return stored, meta
 
     @classmethod
     def branch(cls, source_dir: str, config: Config, run_dir: str, devices=1) -> "Run":
@@ -353,15 +363,14 @@ class Run:
         """
         c = self.config
         if resume:
-            stored_iters = self.check_resumable()
+            stored, meta = self.check_resumable()
             state, it, first_goal = self.load()
             if c.train_iters < it:
                 raise RunError(f"Config.train_iters = {c.train_iters}: the run is at "
                                f"iteration {it}, it cannot be shortened")
-            with open(os.path.join(self.run_dir, CONFIG)) as f:
-                meta = {"platform": None, **json.load(f)}  # older runs: platform unknown
+            meta = {"platform": None, **meta}  # older runs: platform unknown
             moved = self.note_platform(meta, it, log)
-            if moved or c.train_iters != stored_iters:  # record the new length or platform
+            if moved or c.train_iters != stored.train_iters:  # record the new length or platform
                 self.write_config(meta)
             earlier = self.truncate_metrics(it)
             done = sum(int(r["episodes"]) for r in earlier)

@@ -3,6 +3,7 @@
 import contextlib
 import json
 import os
+from pathlib import Path
 
 import pytest
 
@@ -58,9 +59,8 @@ def test_resume_continues_to_the_same_numbers(trained, tmp_path, capsys):
         walls = [float(line.split(",")[-1]) for line in f.read().splitlines()[1:]]
     assert walls == sorted(walls) and walls[-1] > walls[-3] > 0
     # the selection's best actors too (the quick preset keeps one per seed)
-    assert open(os.path.join(full, BEST), "rb").read() == open(os.path.join(trained, BEST),
-                                                                "rb").read()
-    assert json.load(open(os.path.join(trained, "config.json")))["config"]["train_iters"] == 120
+    assert Path(full, BEST).read_bytes() == Path(trained, BEST).read_bytes()
+    assert json.loads(Path(trained, "config.json").read_text())["config"]["train_iters"] == 120
 
 
 def test_resume_refuses_to_shorten_a_run(trained, capsys):
@@ -77,10 +77,10 @@ def test_resume_refuses_a_changed_config(trained, capsys):
 
 def test_evaluate_and_render(trained, tmp_path, capsys):
     assert cli.main(["evaluate", trained, "--episodes", "10"]) == 0
-    result = json.load(open(os.path.join(trained, "evaluation.json")))
+    result = json.loads(Path(trained, "evaluation.json").read_text())
     assert len(result["success_rate"]) == 2
     assert cli.main(["evaluate", trained, "--episodes", "10", "--model", "best"]) == 0
-    best = json.load(open(os.path.join(trained, "evaluation_best.json")))
+    best = json.loads(Path(trained, "evaluation_best.json").read_text())
     assert best["model"] == "best" and len(best["success_rate"]) == 2
     assert all(i > 0 and i % TINY["chunk_iters"] == 0 for i in best["selected_iteration"])
     assert "kept at iteration" in capsys.readouterr().out
@@ -99,7 +99,7 @@ def test_mp_dqn_run_keeps_evaluates_and_renders_its_best(tmp_path, capsys):
     assert cli.main(["train", "--agent", "ddpg-scripted", "--seeds", "1", "--out", out,
                      *sets({**TINY, "learner": "mp-dqn"})]) == 0
     assert cli.main(["evaluate", out, "--episodes", "4", "--model", "best"]) == 0
-    assert len(json.load(open(os.path.join(out, "evaluation_best.json")))["success_rate"]) == 1
+    assert len(json.loads(Path(out, "evaluation_best.json").read_text())["success_rate"]) == 1
     gif = str(tmp_path / "mp.gif")
     assert cli.main(["render", out, "--episodes", "1", "--model", "best", "--out", gif]) == 0
     assert os.path.getsize(gif) > 1000
@@ -176,13 +176,13 @@ def test_branch_continues_a_run_with_changed_learner_settings(trained, tmp_path)
     rows = metrics_without_wall_time(changed)
     assert rows[:3] == metrics_without_wall_time(short) and rows[3:] != \
         metrics_without_wall_time(same)[3:]
-    meta = json.load(open(os.path.join(changed, "config.json")))
+    meta = json.loads(Path(changed, "config.json").read_text())
     assert meta["config"]["advantage_alpha"] == 0.5 and meta["seeds"] == 2
     assert meta["branched_from"] == {"run": short, "iteration": 40, "changes": [
         "advantage_alpha: 0.0 -> 0.5", "train_iters: 40 -> 80"]}
     # a longer resume of the branch keeps that record
     assert cli.main(["train", "--resume", changed, "--set", "train_iters=120"]) == 0
-    assert json.load(open(os.path.join(changed, "config.json")))["branched_from"] == \
+    assert json.loads(Path(changed, "config.json").read_text())["branched_from"] == \
         meta["branched_from"]
 
 
@@ -225,8 +225,8 @@ def test_corrupt_checkpoint_is_reported(trained, tmp_path, capsys, name, model):
     broken = tmp_path / "broken"
     broken.mkdir()
     for kept in ("config.json", METRICS):
-        (broken / kept).write_bytes(open(os.path.join(trained, kept), "rb").read())
-    blob = open(os.path.join(trained, name), "rb").read()
+        (broken / kept).write_bytes(Path(trained, kept).read_bytes())
+    blob = Path(trained, name).read_bytes()
     (broken / name).write_bytes(blob[: len(blob) // 2])
     assert cli.main(["evaluate", str(broken), "--model", model]) == 2
     err = capsys.readouterr().err.strip()

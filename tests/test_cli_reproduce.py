@@ -3,6 +3,7 @@ the two modules' trainings run in two test workers)."""
 
 import json
 import os
+from pathlib import Path
 
 import pytest
 
@@ -21,12 +22,12 @@ def reproduced(tmp_path_factory):
 
 def test_reproduce_one_round(reproduced):
     out = reproduced
-    table = json.load(open(os.path.join(out, "table1.json")))
+    table = json.loads(Path(out, "table1.json").read_text())
     assert set(table["agents"]) == {"ddpg", "ce", "ce-rmr", "ddpg-shaped"}
     assert table["agents"]["ce-rmr"]["paper_mean"] == pytest.approx(0.978)
     best = table["agents"]["ce-rmr"]["best"]  # the quick preset's selection
     assert len(best["success_rate"]) == 1 and best["selected_iteration"] == [40]
-    assert "| best kept |" in open(os.path.join(out, "table1.md")).read()
+    assert "| best kept |" in Path(out, "table1.md").read_text()
     for name in ("table1.md", "fig4_reward.png", "fig5_curiosity.png", "success_rate.png"):
         assert os.path.getsize(os.path.join(out, name)) > 0
 
@@ -39,8 +40,8 @@ def test_reproduce_in_worker_processes_gives_the_same_numbers(reproduced, tmp_pa
     for agent in ("ddpg", "ce"):
         assert (metrics_without_wall_time(os.path.join(out, agent))
                 == metrics_without_wall_time(os.path.join(reproduced, agent)))
-    jobs_table = json.load(open(os.path.join(out, "table1.json")))["agents"]
-    table = json.load(open(os.path.join(reproduced, "table1.json")))["agents"]
+    jobs_table = json.loads(Path(out, "table1.json").read_text())["agents"]
+    table = json.loads(Path(reproduced, "table1.json").read_text())["agents"]
     assert jobs_table["ce"]["success_rate"] == table["ce"]["success_rate"]
 
 

@@ -10,6 +10,7 @@ from __future__ import annotations
 import csv
 import json
 import os
+from pathlib import Path
 import re
 import signal
 import subprocess
@@ -129,7 +130,7 @@ def test_sigkill_leaves_a_loadable_checkpoint(reference_run, tmp_path, capsys):
     # evaluate works on what the kill left
     assert cli.main(["evaluate", out, "--episodes", "4"]) == 0
     capsys.readouterr()
-    assert json.load(open(os.path.join(out, "evaluation.json")))["iteration"] == kept
+    assert json.loads(Path(out, "evaluation.json").read_text())["iteration"] == kept
     # at most one chunk of rows beyond the checkpoint (killed between metrics and save);
     # simulate that window for sure: a row of the next chunk without its checkpoint
     rows = read_rows(out, drop=())
@@ -365,14 +366,13 @@ def test_best_written_before_a_lost_checkpoint_resumes_to_the_same_best(tmp_path
     full, cut = str(tmp_path / "full"), str(tmp_path / "cut")
     assert Run(config, full, 2).train(log=quiet) == 0
     assert Run(config, cut, 2).train(log=quiet, max_chunks=1) == 0
-    first_checkpoint = open(os.path.join(cut, CHECKPOINT), "rb").read()
+    first_checkpoint = Path(cut, CHECKPOINT).read_bytes()
     assert Run(config, cut, 2).train(resume=True, log=quiet) == 0
     with open(os.path.join(cut, CHECKPOINT), "wb") as f:
         f.write(first_checkpoint)  # best.msgpack is now a chunk ahead of the checkpoint
     assert Run(config, cut, 2).train(resume=True, log=quiet) == 0
     assert read_rows(cut) == read_rows(full)
-    assert open(os.path.join(cut, BEST), "rb").read() == open(os.path.join(full, BEST),
-                                                               "rb").read()
+    assert Path(cut, BEST).read_bytes() == Path(full, BEST).read_bytes()
 
 
 @pytest.fixture(scope="module")
@@ -387,7 +387,7 @@ def saved_run(tmp_path_factory):
 
 
 def snapshot(run_dir):
-    return {name: (open(os.path.join(run_dir, name), "rb").read(),
+    return {name: (Path(run_dir, name).read_bytes(),
                    os.stat(os.path.join(run_dir, name)).st_mtime_ns)
             for name in sorted(os.listdir(run_dir))}
 
@@ -408,7 +408,7 @@ def test_a_field_missing_from_an_old_config_json_takes_the_config_default(saved_
     # A run made before `select_episodes` existed kept no best model: it reads as 0,
     # the Config default, not as the quick preset's 200.
     run_dir = copy_run(saved_run, str(tmp_path / "old"), names=(CONFIG,))
-    meta = json.load(open(os.path.join(run_dir, CONFIG)))
+    meta = json.loads(Path(run_dir, CONFIG).read_text())
     del meta["config"]["select_episodes"]
     with open(os.path.join(run_dir, CONFIG), "w") as f:
         json.dump(meta, f)
@@ -421,7 +421,7 @@ def test_a_checkpoint_from_before_explorer_acts_loads(saved_run, tmp_path):
     # only records it) lack the field; they load with it False, the rest unchanged.
     run_dir = copy_run(saved_run, str(tmp_path / "old"))
     path = os.path.join(run_dir, CHECKPOINT)
-    raw = serialization.msgpack_restore(open(path, "rb").read())
+    raw = serialization.msgpack_restore(Path(path).read_bytes())
     del raw["state"]["explorer_acts"]
     with open(path, "wb") as f:
         f.write(serialization.msgpack_serialize(raw))
@@ -438,9 +438,9 @@ def test_a_checkpoint_from_before_explorer_acts_loads(saved_run, tmp_path):
 def test_resume_refuses_a_foreign_format_version(saved_run, tmp_path, capsys, no_training):
     run_dir = copy_run(saved_run, str(tmp_path / "run"))
     path = os.path.join(run_dir, CONFIG)
-    meta = json.load(open(path))
+    meta = json.loads(Path(path).read_text())
     meta["format_version"] = 99
-    json.dump(meta, open(path, "w"))
+    Path(path).write_text(json.dumps(meta))
     before = snapshot(run_dir)
     assert cli.main(["train", "--resume", run_dir]) == 2
     line = one_line_error(capsys, "version")
@@ -454,10 +454,10 @@ def test_damaged_checkpoint_is_corrupt_or_truncated(damage, command, saved_run, 
                                                     capsys):
     run_dir = copy_run(saved_run, str(tmp_path / "run"))
     path = os.path.join(run_dir, CHECKPOINT)
-    blob = open(path, "rb").read()
+    blob = Path(path).read_bytes()
     new = {"half": blob[: len(blob) // 2], "first bytes": blob[:10], "empty": b"",
            "garbage": bytes(range(256)) * 4, "appended": blob + b"\x00" * 7}[damage]
-    open(path, "wb").write(new)
+    Path(path).write_bytes(new)
     before = snapshot(run_dir)
     argv = ["train", "--resume", run_dir] if command == "train" else ["evaluate", run_dir]
     assert cli.main(argv) == 2
@@ -468,7 +468,7 @@ def test_damaged_checkpoint_is_corrupt_or_truncated(damage, command, saved_run, 
 @pytest.mark.parametrize("command", ["train", "evaluate"])
 def test_config_json_not_an_object_is_one_line(command, saved_run, tmp_path, capsys):
     run_dir = copy_run(saved_run, str(tmp_path / "run"))
-    open(os.path.join(run_dir, CONFIG), "w").write("[1, 2]")
+    Path(run_dir, CONFIG).write_text("[1, 2]")
     argv = ["train", "--resume", run_dir] if command == "train" else ["evaluate", run_dir]
     assert cli.main(argv) == 2
     one_line_error(capsys, CONFIG)
@@ -478,7 +478,7 @@ def test_config_json_not_an_object_is_one_line(command, saved_run, tmp_path, cap
                                           ('{"format_version": 1}', "bad config")])
 def test_broken_config_json_is_one_line(text, needle, saved_run, tmp_path, capsys):
     run_dir = copy_run(saved_run, str(tmp_path / "run"))
-    open(os.path.join(run_dir, CONFIG), "w").write(text)
+    Path(run_dir, CONFIG).write_text(text)
     assert cli.main(["train", "--resume", run_dir]) == 2
     one_line_error(capsys, needle)
 
