@@ -168,6 +168,7 @@ def reproduce(preset: str, out: str, rounds: int = 5, episodes: int = 1000,
             "paper_mean": float(np.mean(PAPER_TABLE1[agent])) if agent in PAPER_TABLE1 else None,
             "first_goal_iteration": evaluation["first_goal_iteration"],
             "train_env_steps": config.train_iters * config.n_envs,
+            "train_wall_s": _train_wall_s(run_dir),
         }
         if config.select_episodes:
             best = evaluate_run(run_dir, episodes, model="best")
@@ -191,6 +192,11 @@ def reproduce(preset: str, out: str, rounds: int = 5, episodes: int = 1000,
     return summary
 
 
+def _train_wall_s(run_dir: str) -> float:
+    """The run's training time in seconds, summed over its resumes (metrics.csv's wall_s)."""
+    return max(float(rows[-1]["wall_s"]) for rows in read_metrics(run_dir).values())
+
+
 def _tested(evaluation: dict) -> dict:
     """Success per round, its mean, and the mean steps to goal over rounds that scored."""
     rates = evaluation["success_rate"]
@@ -204,22 +210,24 @@ def table_markdown(summary: dict) -> str:
     kept = any("best" in r for r in summary["agents"].values())
     lines = [f"Table 1 (preset `{summary['preset']}`, {summary['rounds']} rounds, "
              f"{summary['test_episodes']} test episodes each; this command's wall time "
-             f"{summary['wall_s'] / 60:.1f} min, where runs it found trained were only tested)",
+             f"{summary['wall_s'] / 60:.1f} min, where runs it found trained were only tested; "
+             f"training: each agent's training time, summed over its resumes)",
              "",
              "| agent | model | success rate per round | mean | steps to goal | paper per round | "
-             "paper mean |", "|---|---|---|---|---|---|---|"]
+             "paper mean | training |", "|---|---|---|---|---|---|---|---|"]
 
-    def row(label, model, r, paper, paper_mean):
+    def row(label, model, r, paper, paper_mean, training):
         steps = f"{r['steps_to_goal']:.1f}" if r["steps_to_goal"] is not None else "-"
         return (f"| {label} | {model} | {' '.join(f'{v:.3f}' for v in r['success_rate'])} | "
-                f"{r['mean']:.3f} | {steps} | {paper} | {paper_mean} |")
+                f"{r['mean']:.3f} | {steps} | {paper} | {paper_mean} | {training} |")
 
     for r in summary["agents"].values():
         paper = " ".join(f"{v:.3f}" for v in r["paper"]) if r["paper"] else PAPER_SHAPED
         paper_mean = f"{r['paper_mean']:.3f}" if r["paper_mean"] is not None else ""
-        lines.append(row(r["label"], "last", r, paper, paper_mean))
+        lines.append(row(r["label"], "last", r, paper, paper_mean,
+                         f"{r['train_wall_s'] / 60:.1f} min"))
         if "best" in r:
-            lines.append(row("", "best kept", r["best"], "", ""))
+            lines.append(row("", "best kept", r["best"], "", "", ""))
     if kept:
         lines += ["", "last: the exploiter at the end of training (the paper's text). best kept: "
                   "the one that scored most in the selection episodes after each chunk (the "

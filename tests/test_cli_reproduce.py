@@ -28,6 +28,9 @@ def test_reproduce_one_round(reproduced):
     best = table["agents"]["ce-rmr"]["best"]  # the quick preset's selection
     assert len(best["success_rate"]) == 1 and best["selected_iteration"] == [40]
     assert "| best kept |" in Path(out, "table1.md").read_text()
+    wall = [float(line.rsplit(",", 1)[1]) for line in  # metrics.csv's last column: wall_s
+            Path(out, "ce-rmr", "metrics.csv").read_text().splitlines()[1:]]
+    assert table["agents"]["ce-rmr"]["train_wall_s"] == max(wall) > 0
     for name in ("table1.md", "fig4_reward.png", "fig5_curiosity.png", "success_rate.png"):
         assert os.path.getsize(os.path.join(out, name)) > 0
 
