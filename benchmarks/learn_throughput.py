@@ -244,12 +244,9 @@ def consistency_check(hidden, n_updates: int, batch: int, seed: int) -> dict:
     carry = hj.init()
     lo, hi = actions.bounds(N_KINDS)
     tf = tr.FullUpdate(STATE_DIM, ACTION_DIM, hidden, lo, hi, predictor_loss="sum", seed=seed)
-    pairs = []
     for agent_j, agent_t in ((carry[0], tf.exploiter), (carry[1], tf.explorer)):
-        pairs += [("actor", agent_j.actor_params, agent_t.actor),
-                  ("critic", agent_j.critic_params, agent_t.critic)]
-    for name, p, m in pairs:
-        _copy_into_torch(p, m)
+        _copy_into_torch(agent_j.actor_params, agent_t.actor)
+        _copy_into_torch(agent_j.critic_params, agent_t.critic)
     for agent_t in (tf.exploiter, tf.explorer):
         agent_t.target_actor.load_state_dict(agent_t.actor.state_dict())
         agent_t.target_critic.load_state_dict(agent_t.critic.state_dict())
@@ -403,21 +400,28 @@ def print_row(r):
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--batches", type=int, nargs="+", default=[32, 256], help="batch sizes (default 32 256)")
-    p.add_argument("--updates", type=int, default=50, help="K: full updates per timed measurement (default 50)")
-    p.add_argument("--repeats", type=int, default=3, help="timed measurements per mode (default 3; best and median reported)")
-    p.add_argument("--pool", type=int, default=16, help="distinct pre-generated batches, cycled (default 16)")
+    p.add_argument("--batches", type=int, nargs="+", default=[32, 256],
+                   help="batch sizes (default 32 256)")
+    p.add_argument("--updates", type=int, default=50,
+                   help="K: full updates per timed measurement (default 50)")
+    p.add_argument("--repeats", type=int, default=3,
+                   help="timed measurements per mode (default 3; best and median reported)")
+    p.add_argument("--pool", type=int, default=16,
+                   help="distinct pre-generated batches, cycled (default 16)")
     p.add_argument("--hidden", type=int, nargs="+", default=list(networks.PAPER_HIDDEN),
                    help="the paper networks' hidden widths (default 1024 512 256 128)")
     p.add_argument("--quick-hidden", type=int, nargs="*", default=[256, 256],
                    help="the quick networks' hidden widths (default 256 256; give none to skip)")
-    p.add_argument("--skip-torch", action="store_true", help="hfojax only (also automatic when torch is missing)")
+    p.add_argument("--skip-torch", action="store_true",
+                   help="hfojax only (also automatic when torch is missing)")
     p.add_argument("--torch-ftz", choices=("both", "off", "on"), default="both",
-                   help="torch with subnormals kept (off: torch's default), flushed (on), or both (default)")
+                   help="torch with subnormals kept (off: torch's default), flushed (on), "
+                        "or both (default)")
     p.add_argument("--torch-threads", type=int, default=None,
                    help="torch.set_num_threads (default os.cpu_count(); 1 shows how much a loaded "
                         "machine's thread contention costs the eager baseline)")
-    p.add_argument("--no-check", action="store_true", help="skip the hfojax-vs-torch consistency check")
+    p.add_argument("--no-check", action="store_true",
+                   help="skip the hfojax-vs-torch consistency check")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--json", type=Path, default=None, help="write all figures to this JSON file")
     args = p.parse_args(argv)
@@ -435,25 +439,29 @@ def main(argv=None) -> int:
         torch_mod.set_num_threads(args.torch_threads or os.cpu_count())
 
     info = machine_info(torch_mod)
-    print(f"machine: {info['cpu']}; os.cpu_count() = {info['os_cpu_count']}, usable cores = {info['usable_cores']}, "
-          f"load average {info['load_average_start']} (other work on the machine slows every column)")
-    print(f"python {info['python']}, jax {info['jax']} ({info['jax_backend']}: {', '.join(info['jax_devices'])}), "
-          f"flax {info['flax']}, optax {info['optax']}, numpy {info['numpy']}")
+    print(f"machine: {info['cpu']}; os.cpu_count() = {info['os_cpu_count']}, "
+          f"usable cores = {info['usable_cores']}, load average {info['load_average_start']} "
+          f"(other work on the machine slows every column)")
+    print(f"python {info['python']}, jax {info['jax']} "
+          f"({info['jax_backend']}: {', '.join(info['jax_devices'])}), flax {info['flax']}, "
+          f"optax {info['optax']}, numpy {info['numpy']}")
     if torch_mod is not None:
         print(f"torch {info['torch']}, torch.set_num_threads({args.torch_threads or os.cpu_count()}) -> "
               f"torch.get_num_threads() = {info['torch_threads']}")
-    print(f"full update = exploiter DDPG + explorer DDPG + predictor; state {STATE_DIM}, action {ACTION_DIM}, "
-          f"predictor out {STATE_DIM + 1}; K = {args.updates} updates per measurement, "
+    print(f"full update = exploiter DDPG + explorer DDPG + predictor; state {STATE_DIM}, "
+          f"action {ACTION_DIM}, predictor out {STATE_DIM + 1}; K = {args.updates} updates per measurement, "
           f"{args.repeats} repeats, pool of {args.pool} batches", flush=True)
 
-    out = {"machine": info, "settings": {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(args).items()},
-           "check": None, "results": []}
+    settings = {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(args).items()}
+    out = {"machine": info, "settings": settings, "check": None, "results": []}
 
     if torch_mod is not None and not args.no_check:
-        chk = consistency_check(args.quick_hidden or args.hidden, n_updates=3, batch=32, seed=args.seed)
+        chk = consistency_check(args.quick_hidden or args.hidden, n_updates=3, batch=32,
+                                seed=args.seed)
         out["check"] = chk
-        print(f"check (hidden {chk['hidden']}, batch {chk['batch']}, {chk['updates']} full updates from the same "
-              f"parameters): max |param_hfojax - param_torch| = {chk['max_param_diff']:.2e} "
+        print(f"check (hidden {chk['hidden']}, batch {chk['batch']}, {chk['updates']} full "
+              f"updates from the same parameters): max |param_hfojax - param_torch| = "
+              f"{chk['max_param_diff']:.2e} "
               f"({chk['param_diff_over_lr']:.2e} x lr), max rel. loss diff {chk['max_rel_loss_diff']:.1e} -> "
               f"{'OK' if chk['ok'] else 'MISMATCH'}", flush=True)
 
@@ -461,8 +469,9 @@ def main(argv=None) -> int:
     if args.quick_hidden:
         configs.append(("quick", args.quick_hidden))
     print("\nfull updates / s: best of repeats (median)")
-    print(f"{'net':>6} {'hidden':>18} {'batch':>5} {'hfojax scan':>22}{'hfojax per-call':>22}{'torch eager':>22}"
-          f"{'torch eager FTZ':>22}  {'scan/tor':>7} {'call/tor':>7}  {'scan/FTZ':>7} {'call/FTZ':>7}"
+    print(f"{'net':>6} {'hidden':>18} {'batch':>5} {'hfojax scan':>22}{'hfojax per-call':>22}"
+          f"{'torch eager':>22}{'torch eager FTZ':>22}  {'scan/tor':>7} {'call/tor':>7}  "
+          f"{'scan/FTZ':>7} {'call/FTZ':>7}"
           f"  flops/update (scan rate)")
     for name, hidden in configs:
         for batch in args.batches:

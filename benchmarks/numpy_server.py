@@ -59,7 +59,7 @@ class World:
     ball_pos: np.ndarray
     ball_vel: np.ndarray
 
-    def replace(self, **kw) -> "World":
+    def replace(self, **kw) -> World:
         return dataclasses.replace(self, **kw)
 
 

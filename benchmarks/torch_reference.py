@@ -38,7 +38,7 @@ squared norm); ``predictor_loss="sum"`` selects the latter.
 from __future__ import annotations
 
 import dataclasses
-from typing import Sequence
+from collections.abc import Sequence
 
 import torch
 import torch.nn.functional as F

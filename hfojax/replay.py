@@ -67,8 +67,8 @@ examination, also within one batch (the first ``capacity - size`` items).
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
-from typing import Any, Callable, NamedTuple, Optional
+from collections.abc import Callable, Mapping
+from typing import Any, NamedTuple
 
 import chex
 import jax
@@ -116,7 +116,7 @@ class RmrBuffer(NamedTuple):
 
     capacity: int
     alpha: float
-    window: Optional[int]
+    window: int | None
     max_passes: int
     init: Callable[[Any], RmrState]
     add: Callable[[RmrState, Any, jax.Array], RmrState]
@@ -225,7 +225,7 @@ def make_fifo(capacity: int) -> FifoBuffer:
 
 
 def make_rmr(
-    capacity: int, alpha: float = 1.0, window: Optional[int] = None, max_passes: int = 4
+    capacity: int, alpha: float = 1.0, window: int | None = None, max_passes: int = 4
 ) -> RmrBuffer:
     """An RMR buffer (see module docstring).
 

@@ -5,7 +5,8 @@ Used by the random and scripted agents and the environment benchmark.
 
 from __future__ import annotations
 
-from typing import Any, Callable
+from collections.abc import Callable
+from typing import Any
 
 import jax
 import jax.numpy as jnp

@@ -31,7 +31,7 @@ import json
 import os
 import signal
 import time
-from typing import Callable
+from collections.abc import Callable
 
 import jax
 import jax.numpy as jnp
@@ -144,7 +144,7 @@ class Run:
             self._select_rollout = seeds_rollout(config, config.select_episodes)
 
     @classmethod
-    def open(cls, run_dir: str) -> "Run":
+    def open(cls, run_dir: str) -> Run:
         """The Run of an existing run directory, as its config.json describes it."""
         config, seeds, seed = read_config(run_dir)
         return cls(config, run_dir, seeds, seed)
@@ -207,7 +207,7 @@ class Run:
         return stored, meta
 
     @classmethod
-    def branch(cls, source_dir: str, config: Config, run_dir: str, devices=1) -> "Run":
+    def branch(cls, source_dir: str, config: Config, run_dir: str, devices=1) -> Run:
         """A new run directory `run_dir` that starts from `source_dir`'s last checkpoint
         (its state, best model and metrics rows) with `config`, the source's config with
         changes that keep the training state's shapes (a learner setting, not a network

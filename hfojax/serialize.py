@@ -17,7 +17,7 @@ tuple (shape, dtype name, C-order bytes); an array over
 from __future__ import annotations
 
 import struct
-from typing import Iterator
+from collections.abc import Iterator
 
 import jax
 import msgpack

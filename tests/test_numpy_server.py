@@ -77,7 +77,8 @@ def test_physics_matches_hfojax_noise_off():
     world0 = physics.make_world([10.0, 0.0], 0.0, [10.8, 0.1], params)
     draws = np.full((len(COMMANDS), physics.N_DRAWS), 0.5)  # tackle draw 0.5; no noise
     seen = run_both(params, world0, COMMANDS, draws)
-    assert seen["kicked"] == 2 and seen["collided_ball"] == 1 and seen["frozen"] == 9, seen  # the sequence exercises them
+    # the sequence exercises them
+    assert seen["kicked"] == 2 and seen["collided_ball"] == 1 and seen["frozen"] == 9, seen
 
 
 def test_physics_matches_hfojax_noise_on_with_shared_draws():
