@@ -13,9 +13,11 @@ directory per agent, `table1.md`, `table1.json`, and the figures
 from __future__ import annotations
 
 import csv
+import heapq
 import json
 import os
 import queue
+import re
 import subprocess
 import sys
 import threading
@@ -24,7 +26,7 @@ import time
 import numpy as np
 
 from hfojax.config import make_config
-from hfojax.runner import CHECKPOINT, METRICS, Run, RunError, evaluate_run
+from hfojax.runner import CHECKPOINT, METRICS, Run, RunError, evaluate_run, fmt_time, parse_time
 
 # Table 1 of the paper: success rate of the 5 rounds, 1000 test episodes each.
 PAPER_TABLE1 = {
@@ -37,6 +39,11 @@ PAPER_SHAPED = "0.80-1.00 (Hausknecht and Stone 2016)"
 LABELS = {"ddpg": "DDPG", "ce": "DDPG + CE", "ce-rmr": "DDPG + CE + RMR",
           "ce-rnd-rmr": "DDPG + CE (RND novelty) + RMR", "ddpg-shaped": "DDPG, hand-crafted reward",
           "ddpg-scripted": "DDPG, scripted explorer (a diagnosis)"}
+
+# An agent without CE costs about half as much per iteration as one with it (no predictor,
+# no explorer): 62 against 131 ms for 5 vmapped rounds on one core (RESULTS.md).
+COST_WITHOUT_CE = 0.5
+_PROGRESS = re.compile(r"^\[(?P<agent>[\w-]+)\] it (?P<it>\d+)/(?P<total>\d+) .* ETA (?P<eta>\S+)$")
 
 
 def read_metrics(run_dir: str) -> dict[int, list[dict]]:
@@ -73,6 +80,43 @@ def train_agent(preset: str, agent: str, overrides: dict, run_dir: str, rounds: 
                      log=log)
 
 
+class StudyClock:
+    """The ETA of all the agents' training, appended to each agent's progress line.
+
+    Running agents end at their own ETAs; waiting ones then take the freed workers in
+    turn, each for its `costs` (iterations, times COST_WITHOUT_CE without CE) at the
+    running agents' seconds per unit of cost still to go. Shown once every running
+    agent has reported.
+    """
+
+    def __init__(self, costs: dict[str, float], workers: int):
+        self.costs, self.workers = costs, workers
+        self.waiting, self.left = list(costs), {}  # left: running agent -> (s, cost) to go
+
+    def start(self, agent: str) -> None:
+        self.waiting.remove(agent)
+        self.left[agent] = None
+
+    def finish(self, agent: str) -> None:
+        self.left.pop(agent)
+
+    def annotate(self, line: str) -> str:
+        m = _PROGRESS.match(line)
+        if len(self.costs) < 2 or not m or m["agent"] not in self.left:
+            return line
+        done = int(m["it"]) / int(m["total"])
+        self.left[m["agent"]] = (parse_time(m["eta"]), self.costs[m["agent"]] * (1 - done))
+        if None in self.left.values():
+            return line
+        seconds, cost = (sum(v) for v in zip(*self.left.values()))
+        per_cost = seconds / max(cost, 1e-9)
+        ends = [s for s, _ in self.left.values()] + [0.0] * (self.workers - len(self.left))
+        heapq.heapify(ends)
+        for agent in self.waiting:
+            heapq.heappush(ends, heapq.heappop(ends) + self.costs[agent] * per_cost)
+        return f"{line}  (all training: ETA {fmt_time(max(ends))})"
+
+
 def _pump(stream, agent: str, lines: queue.Queue) -> None:
     """Queue a worker's lines, each named by its agent (progress lines already are)."""
     for line in stream:
@@ -80,7 +124,13 @@ def _pump(stream, agent: str, lines: queue.Queue) -> None:
         lines.put(line if line.startswith(f"[{agent}]") else f"[{agent}] {line}")
 
 
-def train_in_workers(jobs: int, tasks: list[dict], log=print) -> None:
+def cpu_groups(jobs: int) -> list[list[int]]:
+    """This process's CPUs dealt into `jobs` groups (fewer where it has fewer CPUs)."""
+    cpus = sorted(os.sched_getaffinity(0))
+    return [cpus[k::jobs] for k in range(min(jobs, len(cpus)))]
+
+
+def train_in_workers(jobs: int, tasks: list[dict], clock: StudyClock, log=print) -> None:
     """Run `train_agent(**task)` for every task in its own process, `jobs` at a
     time, each pinned to its own share of this process's CPUs; their progress
     lines are logged with the agent's name in front.
@@ -89,8 +139,7 @@ def train_in_workers(jobs: int, tasks: list[dict], log=print) -> None:
     one-core processes train two agents faster than one process trains them in
     turn (benchmarks/RESULTS.md, "Agents in parallel").
     """
-    cpus = sorted(os.sched_getaffinity(0))
-    free = [cpus[k::jobs] for k in range(min(jobs, len(cpus)))]
+    free = cpu_groups(jobs)
     pending, running, lines = list(tasks), {}, queue.Queue()
     code = ("import json, sys; from hfojax.reproduce import train_agent; "
             "sys.exit(train_agent(**json.loads(sys.argv[1])))")
@@ -106,15 +155,17 @@ def train_in_workers(jobs: int, tasks: list[dict], log=print) -> None:
                                         daemon=True)
                 pump.start()
                 running[proc] = (task["agent"], group, pump)
+                clock.start(task["agent"])
             try:
-                log(lines.get(timeout=0.5))
+                log(clock.annotate(lines.get(timeout=0.5)))
             except queue.Empty:
                 pass
             for proc in [p for p in running if p.poll() is not None]:
                 agent, group, pump = running.pop(proc)
                 pump.join()
                 while not lines.empty():
-                    log(lines.get())
+                    log(clock.annotate(lines.get()))
+                clock.finish(agent)
                 if proc.returncode != 0:
                     raise RunError(f"training {agent} stopped with exit code {proc.returncode}")
                 free.append(group)
@@ -147,16 +198,21 @@ def reproduce(preset: str, out: str, rounds: int = 5, episodes: int = 1000,
     tasks = [dict(preset=preset, agent=a, overrides=overrides, run_dir=os.path.join(out, a),
                   rounds=rounds, devices=devices) for a in agents]
     start = time.perf_counter()
+    # In workers, the costliest agents first, so that the others fill the workers after.
+    order = sorted(tasks, key=lambda t: not configs[t["agent"]].curiosity) if jobs > 1 else tasks
+    clock = StudyClock({t["agent"]: configs[t["agent"]].train_iters
+                        * (1.0 if configs[t["agent"]].curiosity else COST_WITHOUT_CE)
+                        for t in order}, len(cpu_groups(jobs)) if jobs > 1 else 1)
     if jobs > 1:
-        # CE agents (a predictor and a second DDPG) cost about twice the others: first.
-        train_in_workers(jobs, sorted(tasks, key=lambda t: not configs[t["agent"]].curiosity),
-                         log)
+        train_in_workers(jobs, order, clock, log)
     results = {}
     for task in tasks:
         agent, run_dir = task["agent"], task["run_dir"]
         config = configs[agent]
         if jobs <= 1:
-            code = train_agent(**task, log=log)
+            clock.start(agent)
+            code = train_agent(**task, log=lambda line: log(clock.annotate(line)))
+            clock.finish(agent)
             if code != 0:
                 raise RunError(f"training {agent} stopped with exit code {code}")
         _check_finished(run_dir, agent, config.train_iters)

@@ -29,6 +29,7 @@ import dataclasses
 import io
 import json
 import os
+import re
 import signal
 import time
 from collections.abc import Callable
@@ -532,13 +533,23 @@ def _progress(c: Config, rows, it: int, it0: int, wall: float, total_episodes: i
     return (f"[{c.agent}] it {it}/{c.train_iters}  episodes {done_before + total_episodes}  "
             f"goal rate {goals / max(episodes, 1):.3f} (last chunk)  "
             f"epsilon {np.mean([r['epsilon'] for r in rows]):.3f}  "
-            f"{total_episodes / max(wall, 1e-9):.0f} episodes/s  ETA {_fmt_time(eta)}")
+            f"{total_episodes / max(wall, 1e-9):.0f} episodes/s  ETA {fmt_time(eta)}")
 
 
-def _fmt_time(seconds: float) -> str:
+def fmt_time(seconds: float) -> str:
+    """`3h07m` from an hour on, `7m05s` below."""
     seconds = int(seconds)
     return f"{seconds // 3600}h{seconds % 3600 // 60:02d}m" if seconds >= 3600 else \
         f"{seconds // 60}m{seconds % 60:02d}s"
+
+
+def parse_time(text: str) -> float:
+    """Seconds of a `fmt_time` string."""
+    m = re.fullmatch(r"(\d+)h(\d+)m|(\d+)m(\d+)s", text)
+    if m is None:
+        raise ValueError(f"not a time of fmt_time: {text!r}")
+    h, hm, m_, s = (int(g) if g else 0 for g in m.groups())
+    return 3600.0 * h + 60.0 * (hm + m_) + s
 
 
 def evaluate_run(run_dir: str, episodes: int, seed: int = 1234, model: str = "last") -> dict:

@@ -8,6 +8,8 @@ from pathlib import Path
 import pytest
 
 from hfojax import cli
+from hfojax.reproduce import StudyClock
+from hfojax.runner import fmt_time, parse_time
 from tiny_runs import TINY, metrics_without_wall_time, sets
 
 REPRODUCE_TINY = ["--rounds", "1", "--episodes", "10", *sets({**TINY, "train_iters": 40})]
@@ -39,7 +41,9 @@ def test_reproduce_in_worker_processes_gives_the_same_numbers(reproduced, tmp_pa
     out = str(tmp_path / "jobs")
     assert cli.main(["reproduce", "--out", out, "--jobs", "2", "--agents", "ddpg", "ce",
                      *REPRODUCE_TINY]) == 0
-    assert "[ce] " in capsys.readouterr().out  # the workers' progress lines, named
+    out_text = capsys.readouterr().out
+    assert "[ce] " in out_text  # the workers' progress lines, named
+    assert "(all training: ETA " in out_text
     for agent in ("ddpg", "ce"):
         assert (metrics_without_wall_time(os.path.join(out, agent))
                 == metrics_without_wall_time(os.path.join(reproduced, agent)))
@@ -53,3 +57,33 @@ def test_reproduce_refuses_a_run_directory_of_another_config(reproduced, capsys)
                      *REPRODUCE_TINY, "--set", "batch_size=32"]) == 2
     err = capsys.readouterr().err.strip()
     assert "batch_size: 16 -> 32" in err and len(err.splitlines()) == 1
+
+
+def line(agent, it, total, eta):
+    return f"[{agent}] it {it}/{total}  episodes 9  goal rate 0.000 (last chunk)  ETA {eta}"
+
+
+def test_study_clock_adds_the_waiting_agents_to_the_running_ones_eta():
+    clock = StudyClock({"ce": 100, "ce-rmr": 100, "ddpg": 50, "ddpg-shaped": 50}, workers=2)
+    clock.start("ce")
+    clock.start("ce-rmr")
+    first = line("ce", 50, 100, "1h00m")
+    assert clock.annotate(first) == first  # ce-rmr has not reported yet
+    # 2 h for 100 units of cost to go: each waiting agent (50 units) takes 1 h after them
+    assert clock.annotate(line("ce-rmr", 50, 100, "1h00m")).endswith("(all training: ETA 2h00m)")
+    assert clock.annotate("[ce] resuming runs/ce at iteration 50") == \
+        "[ce] resuming runs/ce at iteration 50"
+    clock.finish("ce")
+    clock.start("ddpg")
+    assert clock.annotate(line("ce-rmr", 60, 100, "1h00m")) == line("ce-rmr", 60, 100, "1h00m")
+    # ddpg-shaped follows ddpg (30 s) on its worker and ends before ce-rmr (1 h)
+    assert clock.annotate(line("ddpg", 10, 100, "0m30s")).endswith("(all training: ETA 1h00m)")
+    assert StudyClock({"ce": 1}, 1).annotate(line("ce", 0, 1, "1m00s")) == \
+        line("ce", 0, 1, "1m00s")  # one agent: its own ETA says it all
+
+
+def test_fmt_time_and_parse_time_round_trip():
+    for seconds in (0, 59, 61, 3599, 3600, 7325, 400000):
+        assert abs(parse_time(fmt_time(seconds)) - seconds) < 60
+    with pytest.raises(ValueError, match="not a time"):
+        parse_time("soon")
