@@ -11,7 +11,8 @@ old=$(mktemp -d); trap 'git -C "$root" worktree remove --force "$old"' EXIT
 git -C "$root" worktree add --detach -q "$old" "$rev"
 one() {  # label, source tree, core
   PYTHONPATH=$2 taskset -c "$3" python "$root/benchmarks/train_throughput.py" --one "${args[@]}" \
-    | tail -1 | python -c "import json, sys; print('$1 core $3:', round(json.load(sys.stdin)['ms_per_iter'], 1), 'ms per iteration')"
+    | tail -1 | python -c "import json, sys; print(sys.argv[1], 'core', sys.argv[2] + ':',
+      round(json.load(sys.stdin)['ms_per_iter'], 1), 'ms per iteration')" "$1" "$3"
 }
 for ((p = 0; p < pairs; p++)); do
   one "$rev" "$old" 0 & one checkout "$root" 1 & wait
