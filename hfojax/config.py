@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 from typing import Any
 
 from hfojax.params import REWARD_BINARY, REWARD_HAND_CRAFTED
@@ -162,6 +163,11 @@ PRESETS: dict[str, dict[str, Any]] = {
         eval_episodes=1000, select_episodes=200),
 }
 
+def _is_number(v: Any) -> bool:
+    """An int or a float, not a bool (true would pass as 1)."""
+    return isinstance(v, (int, float)) and not isinstance(v, bool)
+
+
 def _check(cfg: Config) -> Config:
     def fail(name, allowed):
         raise ValueError(f"Config.{name} = {getattr(cfg, name)!r}: {allowed}")
@@ -196,26 +202,26 @@ def _check(cfg: Config) -> Config:
             "explorer_random_floor")
     for name in unit:
         v = getattr(cfg, name)
-        if not isinstance(v, (int, float)) or not 0.0 <= v <= 1.0:
+        if not _is_number(v) or not 0.0 <= v <= 1.0:
             fail(name, "must be in [0, 1]")
     for name in ("tau", "epsilon_factor"):
         v = getattr(cfg, name)
-        if not isinstance(v, (int, float)) or not 0.0 < v <= 1.0:
+        if not _is_number(v) or not 0.0 < v <= 1.0:
             fail(name, "must be in (0, 1]")
     positive = ("lr_actor", "lr_critic", "predictor_lr", "clip_norm", "reward_scale")
     for name in positive:
         v = getattr(cfg, name)
-        if not isinstance(v, (int, float)) or not v > 0.0 or v != v or v == float("inf"):
+        if not _is_number(v) or not (v > 0.0 and math.isfinite(v)):
             fail(name, "must be a finite number > 0")
     for name in ("rmr_alpha", "epsilon_decrement", "explorer_random_rate", "init_std",
                  "dash_power_min"):
         v = getattr(cfg, name)
-        if not isinstance(v, (int, float)) or v != v or abs(v) == float("inf"):
+        if not _is_number(v) or not math.isfinite(v):
             fail(name, "must be a finite number")
     alpha, w = cfg.advantage_alpha, cfg.explorer_extrinsic
-    if not isinstance(alpha, (int, float)) or not 0.0 <= alpha < 1.0:
+    if not _is_number(alpha) or not 0.0 <= alpha < 1.0:
         fail("advantage_alpha", "must be in [0, 1)")
-    if not isinstance(w, (int, float)) or not 0.0 <= w < float("inf"):
+    if not _is_number(w) or not 0.0 <= w < math.inf:
         fail("explorer_extrinsic", "must be a finite number >= 0")
     if cfg.rmr_alpha < 0:
         fail("rmr_alpha", "must be >= 0")

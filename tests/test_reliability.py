@@ -275,6 +275,8 @@ def no_training(monkeypatch):
     ({"gamma": 2}, "gamma"),
     ({"hidden": "abc"}, "hidden"),
     ({"lr_critic": float("nan")}, "lr_critic"),
+    ({"lr_actor": True}, "Config.lr_actor = True: must be a finite number > 0"),
+    ({"rmr_alpha": float("inf")}, "Config.rmr_alpha = inf: must be a finite number"),
     ({"select_episodes": -1}, "Config.select_episodes = -1: must be an integer >= 0"),
     ({"advantage_alpha": 1.0}, "Config.advantage_alpha = 1.0: must be in [0, 1)"),
     ({"explorer_extrinsic": -1}, "Config.explorer_extrinsic = -1: must be a finite number >= 0"),
