@@ -21,8 +21,8 @@ is a marker (its true 0.085 m radius would be invisible at this scale).
 from __future__ import annotations
 
 import math
-from functools import lru_cache
 from collections.abc import Callable
+from functools import lru_cache
 from typing import Any
 
 import numpy as np
