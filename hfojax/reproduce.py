@@ -179,9 +179,8 @@ def train_in_workers(jobs: int, tasks: list[dict], clock: StudyClock, log=print)
             proc.wait()
 
 
-def _check_finished(run_dir: str, agent: str, train_iters: int) -> None:
-    done = max((int(r["iteration"]) for rows in read_metrics(run_dir).values() for r in rows),
-               default=0)
+def _check_finished(metrics: dict[int, list[dict]], agent: str, train_iters: int) -> None:
+    done = max((int(r["iteration"]) for rows in metrics.values() for r in rows), default=0)
     if done < train_iters:
         raise RunError(f"training {agent} stopped at iteration {done} of {train_iters}; "
                        f"run the same command again to resume")
@@ -202,7 +201,7 @@ def reproduce(preset: str, out: str, rounds: int = 5, episodes: int = 1000,
     order = sorted(tasks, key=lambda t: not configs[t["agent"]].curiosity) if jobs > 1 else tasks
     clock = StudyClock({t["agent"]: configs[t["agent"]].train_iters
                         * (1.0 if configs[t["agent"]].curiosity else COST_WITHOUT_CE)
-                        for t in order}, len(cpu_groups(jobs)) if jobs > 1 else 1)
+                        for t in order}, len(cpu_groups(jobs)))
     if jobs > 1:
         train_in_workers(jobs, order, clock, log)
     results = {}
@@ -215,7 +214,8 @@ def reproduce(preset: str, out: str, rounds: int = 5, episodes: int = 1000,
             clock.finish(agent)
             if code != 0:
                 raise RunError(f"training {agent} stopped with exit code {code}")
-        _check_finished(run_dir, agent, config.train_iters)
+        metrics = read_metrics(run_dir)
+        _check_finished(metrics, agent, config.train_iters)
         evaluation = evaluate_run(run_dir, episodes)
         rates = evaluation["success_rate"]
         results[agent] = {
@@ -224,7 +224,7 @@ def reproduce(preset: str, out: str, rounds: int = 5, episodes: int = 1000,
             "paper_mean": float(np.mean(PAPER_TABLE1[agent])) if agent in PAPER_TABLE1 else None,
             "first_goal_iteration": evaluation["first_goal_iteration"],
             "train_env_steps": config.train_iters * config.n_envs,
-            "train_wall_s": _train_wall_s(run_dir),
+            "train_wall_s": _train_wall_s(metrics),
         }
         if config.select_episodes:
             best = evaluate_run(run_dir, episodes, model="best")
@@ -248,9 +248,9 @@ def reproduce(preset: str, out: str, rounds: int = 5, episodes: int = 1000,
     return summary
 
 
-def _train_wall_s(run_dir: str) -> float:
+def _train_wall_s(metrics: dict[int, list[dict]]) -> float:
     """The run's training time in seconds, summed over its resumes (metrics.csv's wall_s)."""
-    return max(float(rows[-1]["wall_s"]) for rows in read_metrics(run_dir).values())
+    return max(float(rows[-1]["wall_s"]) for rows in metrics.values())
 
 
 def _tested(evaluation: dict) -> dict:
