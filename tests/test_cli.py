@@ -135,6 +135,15 @@ def test_selection_curves_read_a_run(trained, tmp_path, capsys):
     assert all(line["best"] == max(line["curve"]) for line in lines)
     assert len(capsys.readouterr().out.strip().splitlines()) == 2
     assert os.path.getsize(png) > 1000
+    # another column of metrics.csv, one value per chunk, here on a log scale
+    returns = curves.main([trained, "--column", "replay_mean_return", "--log-y", "--png", png])
+    assert [line["curve_iterations"] for line in returns] == [[40, 80], [40, 80]]
+    assert all(min(line["curve"]) >= 0.0 for line in returns)
+    capsys.readouterr()
+    with pytest.raises(SystemExit) as exit_info:
+        curves.main([trained, "--log-y"])
+    assert exit_info.value.code == 2
+    assert "--log-y: only with a --column other than select_success" in capsys.readouterr().err
 
 
 def test_take_off_reads_a_run(trained, capsys):
