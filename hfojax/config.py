@@ -168,6 +168,11 @@ def _is_number(v: Any) -> bool:
     return isinstance(v, (int, float)) and not isinstance(v, bool)
 
 
+def _is_int(v: Any) -> bool:
+    """An int, not a bool and not a float (3.0 would pass as 3 and break a shape)."""
+    return isinstance(v, int) and not isinstance(v, bool)
+
+
 def _check(cfg: Config) -> Config:
     def fail(name, allowed):
         raise ValueError(f"Config.{name} = {getattr(cfg, name)!r}: {allowed}")
@@ -181,9 +186,9 @@ def _check(cfg: Config) -> Config:
                           ("epsilon_schedule", EPSILON_SCHEDULES)):
         if getattr(cfg, name) not in allowed:
             fail(name, f"must be one of {list(allowed)}")
-    if cfg.n_kinds not in (3, 4):
+    if not _is_int(cfg.n_kinds) or cfg.n_kinds not in (3, 4):
         fail("n_kinds", "must be 3 or 4")
-    if cfg.reward_kind not in (REWARD_BINARY, REWARD_HAND_CRAFTED):
+    if not _is_int(cfg.reward_kind) or cfg.reward_kind not in (REWARD_BINARY, REWARD_HAND_CRAFTED):
         fail("reward_kind", "must be 0 (binary) or 1 (hand-crafted)")
     if cfg.activation not in ("leaky_relu", "relu", "tanh"):
         fail("activation", "must be leaky_relu, relu or tanh")
@@ -192,11 +197,11 @@ def _check(cfg: Config) -> Config:
                     "epsilon_anneal_updates")
     for name in positive_int:
         v = getattr(cfg, name)
-        if not isinstance(v, int) or isinstance(v, bool) or v < 1:
+        if not _is_int(v) or v < 1:
             fail(name, "must be an integer >= 1")
     for name in ("updates_per_iter", "warmup_iters", "select_episodes"):
         v = getattr(cfg, name)
-        if not isinstance(v, int) or isinstance(v, bool) or v < 0:
+        if not _is_int(v) or v < 0:
             fail(name, "must be an integer >= 0")
     unit = ("adam_b1", "adam_b2", "gamma", "beta", "epsilon_start", "epsilon_floor",
             "explorer_random_floor")
@@ -229,7 +234,7 @@ def _check(cfg: Config) -> Config:
         fail("dash_power_min", "must be in [-100, 0]")
     for name in ("hidden", "predictor_hidden"):
         v = getattr(cfg, name)
-        if not isinstance(v, tuple) or not v or not all(isinstance(h, int) and h >= 1 for h in v):
+        if not isinstance(v, tuple) or not v or not all(_is_int(h) and h >= 1 for h in v):
             fail(name, "must be a non-empty tuple of positive integers")
     if cfg.scripted_explorer and (cfg.curiosity or cfg.n_kinds != 3):
         fail("scripted_explorer", "needs curiosity = false (the explorer is the scripted "
