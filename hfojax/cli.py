@@ -105,8 +105,9 @@ def cmd_train(args) -> int:
     if any(os.path.exists(os.path.join(args.out, f))
            for f in ("checkpoint.msgpack", "config.json", "metrics.csv")):
         raise CliError(f"{args.out} already holds a run; use --resume {args.out} or another --out")
+    run = Run(config, args.out, args.seeds, args.seed, args.devices)  # checks --devices
     print(f"training {args.seeds} seed(s) of {config.agent} ({config.preset}) into {args.out}")
-    return Run(config, args.out, args.seeds, args.seed, args.devices).train()
+    return run.train()
 
 
 def cmd_evaluate(args) -> int:
@@ -147,6 +148,11 @@ def cmd_render(args) -> int:
     from hfojax.runner import Run
     from hfojax.train import greedy_policy
 
+    folder = os.path.dirname(os.path.abspath(args.out))
+    if not args.out.lower().endswith(".gif"):  # checked before the episodes are played
+        raise CliError(f"--out {args.out}: must name a .gif file")
+    if not os.path.isdir(folder):
+        raise CliError(f"--out {args.out}: no directory {folder}")
     run = Run.open(args.run_dir)
     if not 0 <= args.seed_index < run.seeds:
         raise CliError(f"--seed-index {args.seed_index} is not in [0, {run.seeds - 1}]")

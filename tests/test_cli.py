@@ -92,6 +92,11 @@ def test_evaluate_and_render(trained, tmp_path, capsys):
     assert os.path.getsize(gif) > 1000
     assert cli.main(["render", trained, "--seed-index", "2", "--out", gif]) == 2
     assert "--seed-index 2 is not in [0, 1]" in capsys.readouterr().err
+    # a wrong --out is refused before any episode is played
+    assert cli.main(["render", trained, "--out", str(tmp_path / "agent.txt")]) == 2
+    assert "must name a .gif file" in capsys.readouterr().err
+    assert cli.main(["render", trained, "--out", str(tmp_path / "no" / "agent.gif")]) == 2
+    assert f"no directory {tmp_path / 'no'}" in capsys.readouterr().err
 
 
 def test_mp_dqn_run_keeps_evaluates_and_renders_its_best(tmp_path, capsys):

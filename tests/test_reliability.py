@@ -304,6 +304,16 @@ def test_bad_set_value_is_one_line(tmp_path, capsys, no_training):
     assert not out.exists() and not no_training
 
 
+def test_bad_devices_is_one_line_before_anything(tmp_path, capsys, no_training):
+    out = tmp_path / "out"
+    assert cli.main(["train", "--out", str(out), "--devices", "9"]) == 2
+    captured = capsys.readouterr()
+    assert captured.out == "" and "Traceback" not in captured.err
+    assert captured.err.strip().splitlines() == [
+        captured.err.strip()] and "--devices 9: must be in [1, " in captured.err
+    assert not out.exists() and not no_training
+
+
 def test_unknown_preset_flag_names_it(tmp_path, capsys, no_training):
     out = tmp_path / "out"
     with pytest.raises(SystemExit) as exc:
