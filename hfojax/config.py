@@ -17,6 +17,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import numbers
 from typing import Any
 
 from hfojax.params import REWARD_BINARY, REWARD_HAND_CRAFTED
@@ -171,6 +172,14 @@ def _is_number(v: Any) -> bool:
 def _is_int(v: Any) -> bool:
     """An int, not a bool and not a float (3.0 would pass as 3 and break a shape)."""
     return isinstance(v, int) and not isinstance(v, bool)
+
+
+def require_int(name: str, value: Any, minimum: int) -> int:
+    """`value` as an int if it is an integer (numpy's too, not a bool) >= `minimum`;
+    else a ValueError that names `name` and the range: the public API's boundary check."""
+    if isinstance(value, bool) or not isinstance(value, numbers.Integral) or value < minimum:
+        raise ValueError(f"{name} = {value!r}: must be an integer >= {minimum}")
+    return int(value)
 
 
 def _check(cfg: Config) -> Config:

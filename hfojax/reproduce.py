@@ -25,7 +25,7 @@ import time
 
 import numpy as np
 
-from hfojax.config import make_config
+from hfojax.config import make_config, require_int
 from hfojax.runner import CHECKPOINT, METRICS, Run, RunError, evaluate_run, fmt_time, parse_time
 
 # Table 1 of the paper: success rate of the 5 rounds, 1000 test episodes each.
@@ -191,6 +191,8 @@ def reproduce(preset: str, out: str, rounds: int = 5, episodes: int = 1000,
               log=print, devices=1, jobs: int = 1) -> dict:
     """Train every agent (`jobs` > 1: that many at a time, in worker processes),
     then test each round and write Table 1 and the figures."""
+    for name, value in (("rounds", rounds), ("episodes", episodes), ("jobs", jobs)):
+        require_int(name, value, 1)  # before anything is written
     os.makedirs(out, exist_ok=True)
     overrides = overrides or {}
     configs = {a: make_config(preset, a, **overrides) for a in agents}

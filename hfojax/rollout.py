@@ -12,6 +12,7 @@ import jax
 import jax.numpy as jnp
 
 from hfojax import referee
+from hfojax.config import require_int
 from hfojax.env import HFOEnv
 from hfojax.params import EnvParams
 
@@ -28,7 +29,8 @@ def make_rollout(env: HFOEnv, policy: Policy, episodes: int, max_envs: int = 819
     outcome ([5], HFO's status codes), the summed length of goal episodes and
     the number of invalid actions.
     """
-    n_envs = min(episodes, max_envs)
+    episodes = require_int("episodes", episodes, 1)
+    n_envs = min(episodes, require_int("max_envs", max_envs, 1))
     quota = jnp.asarray([episodes // n_envs + (i < episodes % n_envs) for i in range(n_envs)],
                         jnp.int32)
     n_steps = -(-episodes // n_envs) * max_episode_steps

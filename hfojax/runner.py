@@ -40,7 +40,7 @@ import numpy as np
 from flax import serialization
 
 from hfojax import __version__, serialize, sharding
-from hfojax.config import Config, from_dict
+from hfojax.config import Config, from_dict, require_int
 from hfojax.referee import GOAL
 from hfojax.train import Trainer, evaluate_seeds, seeds_rollout
 
@@ -135,7 +135,8 @@ class Run:
     """Chunked training of `seeds` independent seeds of one config, in one vmapped program."""
 
     def __init__(self, config: Config, run_dir: str, seeds: int, seed: int = 0, devices=1):
-        self.config, self.run_dir, self.seeds, self.seed = config, run_dir, seeds, seed
+        self.config, self.run_dir = config, run_dir
+        self.seeds, self.seed = require_int("seeds", seeds, 1), require_int("seed", seed, 0)
         self.mesh = sharding.make_mesh(devices) if str(devices) != "1" else None
         self.trainer = Trainer(config)
         self._chunk = jax.jit(jax.vmap(self.trainer.run, in_axes=(0, None, None)),
@@ -556,6 +557,7 @@ def evaluate_run(run_dir: str, episodes: int, seed: int = 1234, model: str = "la
     """Greedy test episodes of every seed's exploiter (`Run.exploiters`), all seeds in one
     program; writes evaluation.json or evaluation_best.json. Both models play the same
     test episodes' keys (seed s: PRNGKey(seed + s)), unlike the selection's."""
+    episodes, seed = require_int("episodes", episodes, 1), require_int("seed", seed, 0)
     run = Run.open(run_dir)
     actors, it, extra = run.exploiters(model)
     keys = jnp.stack([jax.random.PRNGKey(seed + s) for s in range(run.seeds)])

@@ -26,8 +26,9 @@ from flax import serialization
 from hfojax import cli, ddpg, golden
 from hfojax import train as train_lib
 from hfojax.config import make_config
+from hfojax.reproduce import reproduce
 from hfojax.referee import GOAL
-from hfojax.runner import (BEST, CHECKPOINT, CONFIG, LOSSES, METRIC_COLUMNS, METRICS, Run,
+from hfojax.runner import (BEST, CHECKPOINT, CONFIG, LOSSES, METRIC_COLUMNS, METRICS, Run, evaluate_run,
                            read_config)
 from tiny_runs import TINY, sets
 
@@ -302,6 +303,25 @@ def test_bad_set_value_is_one_line(tmp_path, capsys, no_training):
     assert cli.main(["train", "--out", str(out), "--set", "batch_size=a"]) == 2
     one_line_error(capsys, "Config.batch_size")
     assert not out.exists() and not no_training
+
+
+@pytest.mark.parametrize("call, needle", [
+    (lambda d: train_lib.evaluation_rollout(make_config("quick", "ce"), 0),
+     "episodes = 0: must be an integer >= 1"),
+    (lambda d: evaluate_run(d, -5), "episodes = -5: must be an integer >= 1"),
+    (lambda d: evaluate_run(d, 10, seed=-1), "seed = -1: must be an integer >= 0"),
+    (lambda d: Run(make_config("quick", "ce"), d, 0), "seeds = 0: must be an integer >= 1"),
+    (lambda d: Run(make_config("quick", "ce"), d, 2, 1.5), "seed = 1.5: must be an integer >= 0"),
+    (lambda d: reproduce("quick", d, rounds=0), "rounds = 0: must be an integer >= 1"),
+    (lambda d: reproduce("quick", d, episodes=2.5), "episodes = 2.5: must be an integer >= 1"),
+    (lambda d: reproduce("quick", d, jobs=True), "jobs = True: must be an integer >= 1"),
+])
+def test_bad_public_api_argument_names_it_before_anything(call, needle, tmp_path):
+    """The Python API's boundary: the argument and its range, before a file is read or written."""
+    out = tmp_path / "out"
+    with pytest.raises(ValueError, match=re.escape(needle)):
+        call(str(out))
+    assert not out.exists()
 
 
 def test_bad_devices_is_one_line_before_anything(tmp_path, capsys, no_training):
