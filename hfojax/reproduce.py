@@ -74,7 +74,8 @@ def train_agent(preset: str, agent: str, overrides: dict, run_dir: str, rounds: 
         os.sched_setaffinity(0, cpus)
     config = make_config(preset, agent, **overrides)
     log(f"== {LABELS[agent]}: {rounds} rounds, {config.train_iters} iterations x "
-        f"{config.n_envs} episodes in parallel")
+        f"{config.n_envs} episodes in parallel, 1 update per "
+        f"{1 / config.update_to_data:.0f} transitions")
     run = Run(config, run_dir, rounds, seed=0, devices=devices)
     return run.train(resume=os.path.exists(os.path.join(run_dir, CHECKPOINT)),
                      log=log)

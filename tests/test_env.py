@@ -21,7 +21,7 @@ from hfojax.params import REWARD_HAND_CRAFTED, make_params
 
 ENV = HFOEnv()
 P = make_params(noise=False)
-P_NOISE = make_params()  # HFO's defaults: noise on, library on, binary reward 5
+P_NOISE = ENV.default_params  # HFO's defaults (make_params()): noise on, library on, binary reward 5
 MAX_D = math.hypot(52.5, 68.0)
 U = 2.0 / MAX_D  # one metre in the hand-crafted reward's feature units
 
