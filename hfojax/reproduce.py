@@ -118,6 +118,16 @@ class StudyClock:
         return f"{line}  (all training: ETA {fmt_time(max(ends))})"
 
 
+def train_worker(task: str) -> int:
+    """A `jobs` worker: `train_agent` of the JSON `task`; a refusal (RunError,
+    ValueError) is one line and exit code 2, as in the CLI, not a traceback."""
+    try:
+        return train_agent(**json.loads(task))
+    except (RunError, ValueError) as exc:
+        print(f"error: {exc}", flush=True)
+        return 2
+
+
 def _pump(stream, agent: str, lines: queue.Queue) -> None:
     """Queue a worker's lines, each named by its agent (progress lines already are)."""
     for line in stream:
@@ -142,8 +152,7 @@ def train_in_workers(jobs: int, tasks: list[dict], clock: StudyClock, log=print)
     """
     free = cpu_groups(jobs)
     pending, running, lines = list(tasks), {}, queue.Queue()
-    code = ("import json, sys; from hfojax.reproduce import train_agent; "
-            "sys.exit(train_agent(**json.loads(sys.argv[1])))")
+    code = "import sys; from hfojax.reproduce import train_worker; sys.exit(train_worker(sys.argv[1]))"
     try:
         while pending or running:
             while pending and free:

@@ -19,13 +19,16 @@ A run stopped at any moment leaves the last complete checkpoint; on resume the
 metrics rows after it are dropped, so the run continues to the same numbers as
 an uninterrupted one (the chunk function is deterministic given its state).
 best.msgpack may be one chunk ahead of the checkpoint; replaying that chunk
-selects the same actor again.
+selects the same actor again. One process trains a run directory at a time (an
+flock on the directory, which the kernel drops when the process ends, however).
 """
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import dataclasses
+import fcntl
 import io
 import json
 import os
@@ -93,11 +96,15 @@ def read_config(run_dir: str) -> tuple[Config, int, int]:
     return _parse_meta(run_dir, _read_meta(run_dir))
 
 
+def _require_dir(run_dir: str) -> None:
+    if not os.path.isdir(run_dir):
+        raise RunError(f"no run directory {run_dir!r}")
+
+
 def _read_meta(run_dir: str) -> dict:
     """config.json of a run directory as stored, its format checked; RunError if it is not one."""
     path = os.path.join(run_dir, CONFIG)
-    if not os.path.isdir(run_dir):
-        raise RunError(f"no run directory {run_dir!r}")
+    _require_dir(run_dir)
     try:
         with open(path) as f:
             meta = json.load(f)
@@ -356,6 +363,22 @@ class Run:
             os.fsync(f.fileno())
 
     # --- the loop -------------------------------------------------------------
+    @contextlib.contextmanager
+    def exclusive(self):
+        """Hold the run directory against a second trainer (a second `reproduce` into the
+        same --out would append to the same metrics.csv): an flock on the directory."""
+        _require_dir(self.run_dir)
+        fd = os.open(self.run_dir, os.O_RDONLY)
+        try:
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except BlockingIOError:
+                raise RunError(f"{self.run_dir} is being trained by another process; let it "
+                               f"end, or stop it (its last checkpoint is kept), then resume") from None
+            yield
+        finally:
+            os.close(fd)  # releases the lock
+
     def train(self, resume: bool = False, log: Callable[[str], None] = print,
               max_chunks: int | None = None) -> int:
         """Train to `config.train_iters`; returns a process exit code.
@@ -363,6 +386,12 @@ class Run:
         SIGINT / SIGTERM finish the current chunk, checkpoint and return 0.
         A non-finite loss returns 3, keeping the last good checkpoint.
         """
+        if not resume:
+            os.makedirs(self.run_dir, exist_ok=True)
+        with self.exclusive():
+            return self._train(resume, log, max_chunks)
+
+    def _train(self, resume: bool, log: Callable[[str], None], max_chunks: int | None) -> int:
         c = self.config
         if resume:
             stored, meta = self.check_resumable()

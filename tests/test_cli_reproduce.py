@@ -8,8 +8,9 @@ from pathlib import Path
 import pytest
 
 from hfojax import cli
+from hfojax.config import make_config
 from hfojax.reproduce import StudyClock
-from hfojax.runner import fmt_time, parse_time
+from hfojax.runner import Run, fmt_time, parse_time
 from tiny_runs import TINY, metrics_without_wall_time, sets
 
 REPRODUCE_TINY = ["--rounds", "1", "--episodes", "10", *sets({**TINY, "train_iters": 40})]
@@ -57,6 +58,24 @@ def test_reproduce_refuses_a_run_directory_of_another_config(reproduced, capsys)
                      *REPRODUCE_TINY, "--set", "batch_size=32"]) == 2
     err = capsys.readouterr().err.strip()
     assert "batch_size: 16 -> 32" in err and len(err.splitlines()) == 1
+
+
+def test_reproduce_refuses_run_directories_another_process_trains(tmp_path, capsys):
+    """A second `reproduce` into the same --out: each worker meets the first one's lock
+    (held here) and says so in one line; the study stops with the worker's exit code."""
+    out = tmp_path / "twice"
+    held = [Run(make_config("quick", a, **TINY), str(out / a), 1) for a in ("ddpg", "ce")]
+    for run in held:
+        os.makedirs(run.run_dir)
+    with held[0].exclusive(), held[1].exclusive():
+        assert cli.main(["reproduce", "--out", str(out), "--jobs", "2", "--agents", "ddpg", "ce",
+                         *REPRODUCE_TINY]) == 2
+    captured = capsys.readouterr()
+    assert "stopped with exit code 2" in captured.err and len(captured.err.splitlines()) == 1
+    refused = [ln for ln in captured.out.splitlines() if "being trained by another process" in ln]
+    assert refused and refused[0].startswith(("[ddpg] error: ", "[ce] error: "))
+    assert "Traceback" not in captured.out
+    assert not any(os.listdir(run.run_dir) for run in held)  # nothing written
 
 
 def line(agent, it, total, eta):

@@ -28,8 +28,8 @@ from hfojax import train as train_lib
 from hfojax.config import make_config
 from hfojax.reproduce import reproduce
 from hfojax.referee import GOAL
-from hfojax.runner import (BEST, CHECKPOINT, CONFIG, LOSSES, METRIC_COLUMNS, METRICS, Run, evaluate_run,
-                           read_config)
+from hfojax.runner import (BEST, CHECKPOINT, CONFIG, LOSSES, METRIC_COLUMNS, METRICS, Run,
+                           RunError, evaluate_run, read_config)
 from tiny_runs import TINY, sets
 
 LONG = {**TINY, "train_iters": 400, "chunk_iters": 40}
@@ -437,6 +437,18 @@ def copy_run(src, dst, names=(CONFIG, METRICS, CHECKPOINT)):
 
 def test_saved_run_resumes_from_its_checkpoint(saved_run):
     assert checkpoint_iteration(saved_run) == 40
+
+
+def test_a_second_trainer_of_a_run_directory_is_refused(saved_run, capsys):
+    before = snapshot(saved_run)
+    with Run.open(saved_run).exclusive():  # a first trainer holds it
+        with pytest.raises(RunError, match="is being trained by another process"):
+            Run.open(saved_run).train(resume=True)
+        assert cli.main(["train", "--resume", saved_run]) == 2
+        one_line_error(capsys, "is being trained by another process")
+    with Run.open(saved_run).exclusive():  # released when the first one ends
+        pass
+    assert snapshot(saved_run) == before
 
 
 def test_a_field_missing_from_an_old_config_json_takes_the_config_default(saved_run, tmp_path):
