@@ -140,10 +140,12 @@ def test_selection_curves_read_a_run(trained, tmp_path, capsys):
     assert all(line["best"] == max(line["curve"]) for line in lines)
     assert len(capsys.readouterr().out.strip().splitlines()) == 2
     assert os.path.getsize(png) > 1000
-    # another column of metrics.csv, one value per chunk, here on a log scale
-    returns = curves.main([trained, "--column", "replay_mean_return", "--log-y", "--png", png])
-    assert [line["curve_iterations"] for line in returns] == [[40, 80], [40, 80]]
-    assert all(min(line["curve"]) >= 0.0 for line in returns)
+    # another column of metrics.csv, one value per chunk, here on a log scale (the run
+    # is the module's: other tests may have trained it on past 80 iterations)
+    episodes = curves.main([trained, "--column", "episodes", "--log-y", "--until", "80",
+                            "--png", png])
+    assert [line["curve_iterations"] for line in episodes] == [[40, 80], [40, 80]]
+    assert all(min(line["curve"]) >= 1 for line in episodes)
     capsys.readouterr()
     with pytest.raises(SystemExit) as exit_info:
         curves.main([trained, "--log-y"])
