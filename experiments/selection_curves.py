@@ -37,13 +37,13 @@ def curves(run_dir: str, last: int, until: int | None = None,
                          + (" (Config.select_episodes = 0)" if column == SELECTION else ""))
     out = []
     for seed, mine in sorted(by_seed.items()):
-        success = [float(r[column]) for r in mine]
-        best = max(range(len(success)), key=lambda i: (success[i], i))
+        values = [float(r[column]) for r in mine]
+        best = max(range(len(values)), key=lambda i: (values[i], i))
         out.append({"run": run_dir, "seed": seed, "iterations": int(mine[-1]["iteration"]),
-                    "last": success[-1], "best": success[best],
+                    "last": values[-1], "best": values[best],
                     "best_iteration": int(mine[best]["iteration"]),
-                    f"mean_last_{last}": round(sum(success[-last:]) / len(success[-last:]), 4),
-                    "curve": success, "curve_iterations": [int(r["iteration"]) for r in mine]})
+                    f"mean_last_{last}": round(sum(values[-last:]) / len(values[-last:]), 4),
+                    "curve": values, "curve_iterations": [int(r["iteration"]) for r in mine]})
     return out
 
 

@@ -244,12 +244,12 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv=None) -> int:
-    from hfojax.runner import RunError
+    from hfojax.runner import REFUSALS
 
     args = build_parser().parse_args(argv)
     try:
         return args.func(args)
-    except (CliError, RunError, ValueError, OSError) as exc:
+    except (CliError, *REFUSALS) as exc:
         print(f"hfojax {args.command}: error: {exc}", file=sys.stderr)
         return 2
 

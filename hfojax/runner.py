@@ -79,6 +79,10 @@ class RunError(Exception):
     """A run directory problem, reported as one line."""
 
 
+# What the CLI and reproduce's workers report as one line and exit code 2, not a traceback.
+REFUSALS = (RunError, ValueError, OSError)
+
+
 def atomic_write(path: str, data) -> None:
     """Write a file so a reader sees the old or the new content, never a part.
     `data`: bytes, or an iterable of buffers written in order."""
@@ -586,6 +590,7 @@ def evaluate_run(run_dir: str, episodes: int, seed: int = 1234, model: str = "la
     """Greedy test episodes of every seed's exploiter (`Run.exploiters`), all seeds in one
     program; writes evaluation.json or evaluation_best.json. Both models play the same
     test episodes' keys (seed s: PRNGKey(seed + s)), unlike the selection's."""
+    # checked before the checkpoint is read (make_rollout checks episodes again, later)
     episodes, seed = require_int("episodes", episodes, 1), require_int("seed", seed, 0)
     run = Run.open(run_dir)
     actors, it, extra = run.exploiters(model)

@@ -254,8 +254,11 @@ def test_same_key_same_metrics_different_key_different():
 
 # --- bad input: one line, non-zero, nothing written -------------------------------------
 
-def one_line_error(capsys, needle):
-    err = capsys.readouterr().err.strip().splitlines()
+def one_line_error(capsys, needle, silent=False):
+    """`silent`: nothing was printed to stdout before the error either."""
+    captured = capsys.readouterr()
+    assert not silent or captured.out == "", captured.out
+    err = captured.err.strip().splitlines()
     assert len(err) == 1, err
     assert needle in err[0], err
     assert "Traceback" not in err[0]
@@ -327,10 +330,7 @@ def test_bad_public_api_argument_names_it_before_anything(call, needle, tmp_path
 def test_bad_devices_is_one_line_before_anything(tmp_path, capsys, no_training):
     out = tmp_path / "out"
     assert cli.main(["train", "--out", str(out), "--devices", "9"]) == 2
-    captured = capsys.readouterr()
-    assert captured.out == "" and "Traceback" not in captured.err
-    assert captured.err.strip().splitlines() == [
-        captured.err.strip()] and "--devices 9: must be in [1, " in captured.err
+    one_line_error(capsys, "--devices 9: must be in [1, ", silent=True)
     assert not out.exists() and not no_training
 
 
