@@ -25,6 +25,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from hfojax import physics
+from hfojax.errors import InputError
 from hfojax.features import library_kickable
 from hfojax.params import EnvParams
 from hfojax.physics import DASH, KICK, NOOP, TACKLE, TURN, Command
@@ -53,7 +54,7 @@ def param_mask(n_kinds: int) -> np.ndarray:
 def flat_dim(n_kinds: int) -> int:
     """Size of the flat actor output: scores then parameters."""
     if n_kinds not in (3, 4):
-        raise ValueError(f"n_kinds = {n_kinds!r} must be 3 (DASH, TURN, KICK) or 4 (+ TACKLE)")
+        raise InputError(f"n_kinds = {n_kinds!r} must be 3 (DASH, TURN, KICK) or 4 (+ TACKLE)")
     return n_kinds + n_params(n_kinds)
 
 

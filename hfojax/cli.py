@@ -244,7 +244,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv=None) -> int:
-    from hfojax.runner import REFUSALS
+    from hfojax.errors import REFUSALS
 
     args = build_parser().parse_args(argv)
     try:

@@ -17,9 +17,9 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
-import numbers
 from typing import Any
 
+from hfojax.errors import InputError
 from hfojax.params import REWARD_BINARY, REWARD_HAND_CRAFTED
 
 EPSILON_SCHEDULES = ("paper", "reference", "linear")
@@ -174,17 +174,9 @@ def _is_int(v: Any) -> bool:
     return isinstance(v, int) and not isinstance(v, bool)
 
 
-def require_int(name: str, value: Any, minimum: int) -> int:
-    """`value` as an int if it is an integer (numpy's too, not a bool) >= `minimum`;
-    else a ValueError that names `name` and the range: the public API's boundary check."""
-    if isinstance(value, bool) or not isinstance(value, numbers.Integral) or value < minimum:
-        raise ValueError(f"{name} = {value!r}: must be an integer >= {minimum}")
-    return int(value)
-
-
 def _check(cfg: Config) -> Config:
     def fail(name, allowed):
-        raise ValueError(f"Config.{name} = {getattr(cfg, name)!r}: {allowed}")
+        raise InputError(f"Config.{name} = {getattr(cfg, name)!r}: {allowed}")
 
     if cfg.agent not in AGENTS:
         fail("agent", f"must be one of {sorted(AGENTS)}")
@@ -264,14 +256,14 @@ FIELDS = {f.name: f for f in dataclasses.fields(Config)}
 
 
 def make_config(preset: str = "quick", agent: str = "ce-rmr", **overrides: Any) -> Config:
-    """The preset's config for an agent, with overrides; raises ValueError naming a bad field."""
+    """The preset's config for an agent, with overrides; raises InputError naming a bad field."""
     if preset not in PRESETS:
-        raise ValueError(f"unknown preset {preset!r}: choose one of {sorted(PRESETS)}")
+        raise InputError(f"unknown preset {preset!r}: choose one of {sorted(PRESETS)}")
     if agent not in AGENTS:
-        raise ValueError(f"unknown agent {agent!r}: choose one of {sorted(AGENTS)}")
+        raise InputError(f"unknown agent {agent!r}: choose one of {sorted(AGENTS)}")
     unknown = sorted(set(overrides) - set(FIELDS))
     if unknown:
-        raise ValueError(f"unknown Config field(s): {', '.join(unknown)}")
+        raise InputError(f"unknown Config field(s): {', '.join(unknown)}")
     values = {**PRESETS[preset], **AGENTS[agent], **overrides, "preset": preset, "agent": agent}
     for name in ("hidden", "predictor_hidden"):
         if isinstance(values.get(name), list):

@@ -38,6 +38,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from hfojax import physics, referee
+from hfojax.errors import InputError
 from hfojax.params import EnvParams, from_server_param
 
 TOLERANCES = {"pos": 1e-3, "vel": 1e-3, "body": 0.05, "stamina": 1.0}
@@ -47,7 +48,7 @@ _GOAL_MODES = ("goal_l", "goal_r")
 _OUT_PREFIXES = ("kick_in_", "goal_kick_", "corner_kick_")
 
 
-class GoldenFormatError(ValueError):
+class GoldenFormatError(InputError):
     """The file is not a golden trajectory file."""
 
 

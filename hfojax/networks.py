@@ -19,6 +19,7 @@ import jax
 import jax.numpy as jnp
 
 from hfojax import actions
+from hfojax.errors import InputError
 
 PAPER_HIDDEN: tuple[int, ...] = (1024, 512, 256, 128)
 PAPER_ACTIVATION = "leaky_relu"
@@ -51,7 +52,7 @@ class MLP(nn.Module):
     @nn.compact
     def __call__(self, x: chex.Array) -> chex.Array:
         if self.activation not in ACTIVATIONS:
-            raise ValueError(
+            raise InputError(
                 f"activation {self.activation!r} not in {sorted(ACTIVATIONS)}"
             )
         act = ACTIVATIONS[self.activation]

@@ -23,6 +23,8 @@ import jax
 import numpy as np
 from flax import struct
 
+from hfojax.errors import InputError
+
 # Reward kinds (EnvParams.reward_kind).
 REWARD_BINARY = 0
 REWARD_HAND_CRAFTED = 1
@@ -165,7 +167,7 @@ def _is_concrete(value: Any) -> bool:
 
 
 def validate(params: EnvParams) -> EnvParams:
-    """Raise a `ValueError` naming the first field outside its allowed range.
+    """Raise an `InputError` naming the first field outside its allowed range.
 
     Works on a single parameter set or a batch (every element is checked).
     """
@@ -179,24 +181,24 @@ def validate(params: EnvParams) -> EnvParams:
         above = arr >= hi if hi_open else arr > hi
         if np.any(bad | below | above):
             left, right = "(" if lo_open else "[", ")" if hi_open else "]"
-            raise ValueError(
+            raise InputError(
                 f"EnvParams.{name} = {value!r} is outside its allowed range {left}{lo}, {hi}{right}")
     if _is_concrete(params.ball_x_min) and np.any(
             np.asarray(params.ball_x_min) >= np.asarray(params.ball_x_max)):
-        raise ValueError(
+        raise InputError(
             f"EnvParams.ball_x_min = {params.ball_x_min!r} must be < ball_x_max = "
             f"{params.ball_x_max!r}: the ball start region is empty")
     if _is_concrete(params.effort_min) and np.any(
             np.asarray(params.effort_min) > np.asarray(params.effort_max)):
-        raise ValueError("EnvParams.effort_min must be <= effort_max")
+        raise InputError("EnvParams.effort_min must be <= effort_max")
     for name in _INT_FIELDS:
         value = getattr(params, name)
         if _is_concrete(value) and np.any(np.asarray(value) != np.round(np.asarray(value))):
-            raise ValueError(f"EnvParams.{name} = {value!r} must be an integer")
+            raise InputError(f"EnvParams.{name} = {value!r} must be an integer")
     for name in _BOOL_FIELDS:
         value = getattr(params, name)
         if _is_concrete(value) and np.asarray(value).dtype != np.bool_:
-            raise ValueError(f"EnvParams.{name} = {value!r} must be True or False")
+            raise InputError(f"EnvParams.{name} = {value!r} must be True or False")
     return params
 
 
@@ -204,10 +206,10 @@ _FIELDS = {f.name for f in dataclasses.fields(EnvParams)}
 
 
 def make_params(**overrides: Any) -> EnvParams:
-    """HFO's defaults with `overrides`, validated; unknown names raise `ValueError`."""
+    """HFO's defaults with `overrides`, validated; unknown names raise `InputError`."""
     unknown = sorted(set(overrides) - _FIELDS)
     if unknown:
-        raise ValueError(f"unknown EnvParams field(s): {', '.join(unknown)}")
+        raise InputError(f"unknown EnvParams field(s): {', '.join(unknown)}")
     return validate(EnvParams(**overrides))
 
 

@@ -18,7 +18,7 @@ are exactly slots ``[0, size)``, so ``sample`` draws uniform slot indices in
 zeros written by ``init``); only sample after a warm-up. ``add``, ``sample``
 (``batch_size`` static: ``jax.jit(buf.sample, static_argnums=2)``) and ``size``
 are jittable; ``contents`` (oldest first, numpy) is not. A batch larger than
-``capacity`` raises ``ValueError`` at trace time.
+``capacity`` raises ``InputError`` (a ``ValueError``) at trace time.
 
 Return-based Memory Restoration (the paper, "Return-based Memory Restoration";
 ``shared/spec/ALGORITHM.md``). One at a time: a new memory goes to the tail of
@@ -76,6 +76,8 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
+from hfojax.errors import InputError, require_int
+
 RETURN_FIELD = "mc_return"
 
 
@@ -130,17 +132,11 @@ def _returns(tree):
     """The ``mc_return`` leaf of an item pytree (Mapping key or attribute)."""
     if isinstance(tree, Mapping):
         if RETURN_FIELD not in tree:
-            raise ValueError(f"items must have a '{RETURN_FIELD}' key")
+            raise InputError(f"items must have a '{RETURN_FIELD}' key")
         return tree[RETURN_FIELD]
     if not hasattr(tree, RETURN_FIELD):
-        raise ValueError(f"items must have a '{RETURN_FIELD}' attribute")
+        raise InputError(f"items must have a '{RETURN_FIELD}' attribute")
     return getattr(tree, RETURN_FIELD)
-
-
-def _positive_int(name, value):
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
-        raise ValueError(f"{name} must be a positive int, got {value!r}")
-    return int(value)
 
 
 def _zero():
@@ -152,7 +148,7 @@ def _init_storage(capacity, example_item):
     example_item = jax.tree.map(jnp.asarray, example_item)
     ret = _returns(example_item)
     if ret.shape != () or not jnp.issubdtype(ret.dtype, jnp.floating):
-        raise ValueError(
+        raise InputError(
             f"example_item['{RETURN_FIELD}'] must be a float scalar, "
             f"got shape {ret.shape} dtype {ret.dtype}"
         )
@@ -166,7 +162,7 @@ def _prepare(storage, items, capacity):
     chex.assert_rank(ret, 1)
     n = ret.shape[0]
     if n > capacity:
-        raise ValueError(f"items: batch size {n} exceeds capacity {capacity}")
+        raise InputError(f"items: batch size {n} exceeds capacity {capacity}")
     items = jax.tree.map(lambda x, s: jnp.asarray(x, s.dtype), items, storage)
     jax.tree.map(lambda x, s: chex.assert_shape(x, (n,) + s.shape[1:]), items, storage)
     return items, n
@@ -186,8 +182,7 @@ def _latest(targets, slots):
 
 
 def _sample(state, key, batch_size):
-    if isinstance(batch_size, bool) or not isinstance(batch_size, (int, np.integer)):
-        raise ValueError(f"batch_size must be a static int, got {batch_size!r}")
+    batch_size = require_int("batch_size", batch_size, 1)  # static: it is a shape
     idx = jax.random.randint(key, (batch_size,), 0, jnp.maximum(state.size, 1))
     return jax.tree.map(lambda s: s[idx], state.storage)
 
@@ -205,7 +200,7 @@ def _size(state):
 
 def make_fifo(capacity: int) -> FifoBuffer:
     """A FIFO ring buffer of ``capacity`` items; ``add`` ignores its key."""
-    capacity = _positive_int("capacity", capacity)
+    capacity = require_int("capacity", capacity, 1)
 
     def init(example_item):
         return FifoState(storage=_init_storage(capacity, example_item), head=_zero(), size=_zero())
@@ -233,15 +228,15 @@ def make_rmr(
     ``min(capacity, max(4 * N, 128))`` for a batch of N. ``max_passes``: passes
     before the FIFO fallback. ``add`` draws ``(max_passes, window)`` uniforms.
     """
-    capacity = _positive_int("capacity", capacity)
+    capacity = require_int("capacity", capacity, 1)
     alpha = float(alpha)
     if not (math.isfinite(alpha) and alpha >= 0):
-        raise ValueError(f"alpha must be finite and >= 0, got {alpha!r}")
+        raise InputError(f"alpha must be finite and >= 0, got {alpha!r}")
     if window is not None:
-        window = _positive_int("window", window)
+        window = require_int("window", window, 1)
         if window > capacity:
-            raise ValueError(f"window={window} must be <= capacity={capacity}")
-    max_passes = _positive_int("max_passes", max_passes)
+            raise InputError(f"window={window} must be <= capacity={capacity}")
+    max_passes = require_int("max_passes", max_passes, 1)
 
     def forget_prob(ret):
         f = jnp.exp(-alpha * ret)
@@ -259,7 +254,7 @@ def make_rmr(
         chex.assert_rank(draws, 2)
         passes, w = draws.shape
         if not 1 <= w <= capacity:
-            raise ValueError(f"draws: window {w} must be in [1, capacity={capacity}]")
+            raise InputError(f"draws: window {w} must be in [1, capacity={capacity}]")
         new_ret = _returns(items)
         k = jnp.arange(n, dtype=jnp.int32)
         n_append = jnp.minimum(n, capacity - state.size)

@@ -25,9 +25,9 @@ import time
 
 import numpy as np
 
-from hfojax.config import make_config, require_int
-from hfojax.runner import (CHECKPOINT, METRICS, REFUSALS, Run, RunError, evaluate_run, fmt_time,
-                           parse_time)
+from hfojax.config import make_config
+from hfojax.errors import REFUSALS, RunError, require_int
+from hfojax.runner import CHECKPOINT, METRICS, Run, evaluate_run, fmt_time, parse_time
 
 # Table 1 of the paper: success rate of the 5 rounds, 1000 test episodes each.
 PAPER_TABLE1 = {
@@ -120,7 +120,7 @@ class StudyClock:
 
 
 def train_worker(task: str) -> int:
-    """A `jobs` worker: `train_agent` of the JSON `task`; a refusal (`runner.REFUSALS`)
+    """A `jobs` worker: `train_agent` of the JSON `task`; a refusal (`errors.REFUSALS`)
     is one line and exit code 2, as in the CLI, not a traceback."""
     try:
         return train_agent(**json.loads(task))

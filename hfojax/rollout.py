@@ -12,7 +12,7 @@ import jax
 import jax.numpy as jnp
 
 from hfojax import referee
-from hfojax.config import require_int
+from hfojax.errors import require_int
 from hfojax.env import HFOEnv
 from hfojax.params import EnvParams
 

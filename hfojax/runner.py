@@ -43,7 +43,8 @@ import numpy as np
 from flax import serialization
 
 from hfojax import __version__, serialize, sharding
-from hfojax.config import Config, from_dict, require_int
+from hfojax.config import Config, from_dict
+from hfojax.errors import RunError, require_int
 from hfojax.referee import GOAL
 from hfojax.train import Trainer, evaluate_seeds, seeds_rollout
 
@@ -73,14 +74,6 @@ def platform() -> str:
             else os.cpu_count()
         out += f":{cores} cores"
     return out
-
-
-class RunError(Exception):
-    """A run directory problem, reported as one line."""
-
-
-# What the CLI and reproduce's workers report as one line and exit code 2, not a traceback.
-REFUSALS = (RunError, ValueError, OSError)
 
 
 def atomic_write(path: str, data) -> None:

@@ -20,20 +20,22 @@ import jax
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
+from hfojax.errors import InputError
+
 AXIS = "devices"
 
 
 def select_devices(devices) -> list:
-    """`"all"` or a count -> the devices to use; ValueError naming the flag."""
+    """`"all"` or a count -> the devices to use; InputError naming the flag."""
     available = jax.devices()
     if devices in (None, "all"):
         return available
     try:
         n = int(devices)
     except (TypeError, ValueError):
-        raise ValueError(f"--devices {devices!r}: expected 'all' or a count") from None
+        raise InputError(f"--devices {devices!r}: expected 'all' or a count") from None
     if not 1 <= n <= len(available):
-        raise ValueError(f"--devices {n}: must be in [1, {len(available)}] "
+        raise InputError(f"--devices {n}: must be in [1, {len(available)}] "
                          f"(the available devices)")
     return available[:n]
 
@@ -49,7 +51,7 @@ def shard_seeds(tree, mesh: Mesh):
 
     def place(x):
         if x.shape[0] % n:
-            raise ValueError(f"{x.shape[0]} seeds do not divide over {n} devices")
+            raise InputError(f"{x.shape[0]} seeds do not divide over {n} devices")
         return jax.device_put(x, sharded)
 
     return jax.tree.map(place, tree)
@@ -61,7 +63,7 @@ def shard_envs(state, mesh: Mesh, n_envs: int):
     replicate the rest."""
     n = mesh.devices.size
     if n_envs % n:
-        raise ValueError(f"n_envs = {n_envs} does not divide over {n} devices")
+        raise InputError(f"n_envs = {n_envs} does not divide over {n} devices")
     split = NamedSharding(mesh, PartitionSpec(None, AXIS))
     replicated = NamedSharding(mesh, PartitionSpec())
 

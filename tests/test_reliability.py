@@ -28,8 +28,9 @@ from hfojax import train as train_lib
 from hfojax.config import make_config
 from hfojax.reproduce import reproduce
 from hfojax.referee import GOAL
+from hfojax.errors import InputError, RunError
 from hfojax.runner import (BEST, CHECKPOINT, CONFIG, LOSSES, METRIC_COLUMNS, METRICS, Run,
-                           RunError, evaluate_run, read_config)
+                           evaluate_run, read_config)
 from tiny_runs import TINY, sets
 
 LONG = {**TINY, "train_iters": 400, "chunk_iters": 40}
@@ -322,9 +323,19 @@ def test_bad_set_value_is_one_line(tmp_path, capsys, no_training):
 def test_bad_public_api_argument_names_it_before_anything(call, needle, tmp_path):
     """The Python API's boundary: the argument and its range, before a file is read or written."""
     out = tmp_path / "out"
-    with pytest.raises(ValueError, match=re.escape(needle)):
+    with pytest.raises(InputError, match=re.escape(needle)):
         call(str(out))
     assert not out.exists()
+
+
+def test_a_bug_keeps_its_traceback(tmp_path, monkeypatch):
+    """Only refusals (`errors.REFUSALS`) are one line: a ValueError from inside the
+    library, which bad input cannot cause, reaches the user whole."""
+    def bug(self, **kw):
+        raise ValueError("a shape mismatch deep inside")
+    monkeypatch.setattr(Run, "train", bug)
+    with pytest.raises(ValueError, match="deep inside"):
+        cli.main(["train", "--out", str(tmp_path / "out")])
 
 
 def test_bad_devices_is_one_line_before_anything(tmp_path, capsys, no_training):

@@ -1,0 +1,32 @@
+"""The errors hfojax reports as one line and exit code 2 (`REFUSALS`), not a traceback.
+
+Each names what was wrong and what is allowed. They are raised at the boundary
+(a config, a flag, a public function's argument, a run directory), before any
+compiled program runs. Any other exception is a bug and keeps its traceback.
+"""
+
+from __future__ import annotations
+
+import numbers
+from typing import Any
+
+
+class InputError(ValueError):
+    """Bad input: a config field, an environment parameter, a flag or an argument,
+    named with its allowed range. A ValueError, so `except ValueError` still holds."""
+
+
+class RunError(Exception):
+    """A run directory problem: missing, corrupt, another version's, or busy."""
+
+
+# What the CLI and reproduce's workers report as one line and exit code 2.
+REFUSALS = (RunError, InputError, OSError)
+
+
+def require_int(name: str, value: Any, minimum: int) -> int:
+    """`value` as an int if it is an integer (numpy's too, not a bool) >= `minimum`;
+    else an InputError that names `name` and the range."""
+    if isinstance(value, bool) or not isinstance(value, numbers.Integral) or value < minimum:
+        raise InputError(f"{name} = {value!r}: must be an integer >= {minimum}")
+    return int(value)
