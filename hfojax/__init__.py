@@ -4,8 +4,9 @@ __version__ = "0.1.0"
 
 from hfojax.actions import Action
 from hfojax.env import EnvState, HFOEnv
+from hfojax.errors import InputError
 from hfojax.params import EnvParams, from_server_param, make_params
 from hfojax.referee import GOAL, IN_GAME, OUT_OF_BOUNDS, OUT_OF_TIME, OUTCOME_NAMES
 
-__all__ = ["Action", "EnvParams", "EnvState", "HFOEnv", "from_server_param", "make_params",
-           "GOAL", "IN_GAME", "OUT_OF_BOUNDS", "OUT_OF_TIME", "OUTCOME_NAMES"]
+__all__ = ["Action", "EnvParams", "EnvState", "HFOEnv", "InputError", "from_server_param",
+           "make_params", "GOAL", "IN_GAME", "OUT_OF_BOUNDS", "OUT_OF_TIME", "OUTCOME_NAMES"]
