@@ -26,9 +26,9 @@ from flax import serialization
 from hfojax import cli, ddpg, golden
 from hfojax import train as train_lib
 from hfojax.config import make_config
+from hfojax.errors import InputError, RunError
 from hfojax.reproduce import reproduce
 from hfojax.referee import GOAL
-from hfojax.errors import InputError, RunError
 from hfojax.runner import (BEST, CHECKPOINT, CONFIG, LOSSES, METRIC_COLUMNS, METRICS, Run,
                            evaluate_run, read_config)
 from tiny_runs import TINY, sets
