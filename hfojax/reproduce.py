@@ -12,7 +12,6 @@ directory per agent, `table1.md`, `table1.json`, and the figures
 
 from __future__ import annotations
 
-import csv
 import heapq
 import json
 import os
@@ -27,7 +26,8 @@ import numpy as np
 
 from hfojax.config import make_config
 from hfojax.errors import REFUSALS, RunError, require_int
-from hfojax.runner import CHECKPOINT, METRICS, Run, evaluate_run, fmt_time, parse_time
+from hfojax.runner import (CHECKPOINT, METRICS, Run, evaluate_run, fmt_time, parse_time,
+                           read_metrics_rows)
 
 # Table 1 of the paper: success rate of the 5 rounds, 1000 test episodes each.
 PAPER_TABLE1 = {
@@ -50,9 +50,8 @@ _PROGRESS = re.compile(r"^\[(?P<agent>[\w-]+)\] it (?P<it>\d+)/(?P<total>\d+) .*
 def read_metrics(run_dir: str) -> dict[int, list[dict]]:
     """metrics.csv rows by seed."""
     by_seed: dict[int, list[dict]] = {}
-    with open(os.path.join(run_dir, METRICS)) as f:
-        for row in csv.DictReader(f):
-            by_seed.setdefault(int(row["seed"]), []).append(row)
+    for row in read_metrics_rows(os.path.join(run_dir, METRICS)):
+        by_seed.setdefault(int(row["seed"]), []).append(row)
     return by_seed
 
 

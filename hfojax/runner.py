@@ -339,8 +339,7 @@ class Run:
         path = os.path.join(self.run_dir, METRICS)
         if not os.path.exists(path):
             return []
-        with open(path) as f:
-            rows = [r for r in csv.DictReader(f) if _complete(r) and int(r["iteration"]) <= iteration]
+        rows = [r for r in read_metrics_rows(path) if int(r["iteration"]) <= iteration]
         out = io.StringIO()
         writer = csv.DictWriter(out, METRIC_COLUMNS)
         writer.writeheader()
@@ -452,6 +451,23 @@ class Run:
         if stop["signal"] is not None:
             log(f"stopped at iteration {it}; resume with: hfojax train --resume {self.run_dir}")
         return 0
+
+
+def read_metrics_rows(path: str) -> list[dict]:
+    """The rows of a metrics.csv written whole: a torn one (a kill inside an append) is
+    dropped; a value that is not a number elsewhere is a RunError naming its line."""
+    with open(path, newline="") as f:
+        rows = list(csv.DictReader(f))
+    whole = [(line, r) for line, r in enumerate(rows, 2) if _complete(r)]
+    for line, row in whole:
+        for column in METRIC_COLUMNS:
+            value = row.get(column)
+            try:
+                float(value or "nan")  # empty: a metric this agent does not have
+            except (TypeError, ValueError):
+                raise RunError(f"{path}, line {line}: {column} = {value!r} is not a "
+                               f"number") from None
+    return [r for _, r in whole]
 
 
 def _complete(row: dict) -> bool:

@@ -8,6 +8,7 @@ and are marked `slow` (`pytest -m slow tests/test_reliability.py`).
 from __future__ import annotations
 
 import csv
+import io
 import json
 import os
 from pathlib import Path
@@ -27,7 +28,7 @@ from hfojax import cli, ddpg, golden
 from hfojax import train as train_lib
 from hfojax.config import make_config
 from hfojax.errors import InputError, RunError
-from hfojax.reproduce import reproduce
+from hfojax.reproduce import read_metrics, reproduce
 from hfojax.referee import GOAL
 from hfojax.runner import (BEST, CHECKPOINT, CONFIG, LOSSES, METRIC_COLUMNS, METRICS, Run,
                            evaluate_run, read_config)
@@ -586,6 +587,25 @@ def test_resume_drops_a_torn_row(tail, saved_run, tmp_path):
     rows = _torn(saved_run, tmp_path, tail)
     assert [int(r["iteration"]) for r in rows] == [40]
     assert all(None not in r.values() and "" not in (r["seed"], r["chunk"]) for r in rows)
+
+
+def test_a_hand_edited_metrics_value_is_one_line(saved_run, tmp_path, capsys):
+    run_dir = copy_run(saved_run, str(tmp_path / "run"))
+    path = Path(run_dir, METRICS)
+    rows = list(csv.DictReader(io.StringIO(path.read_text())))
+    rows[0]["episodes"] = "lots"
+    out = io.StringIO()
+    writer = csv.DictWriter(out, METRIC_COLUMNS)
+    writer.writeheader()
+    writer.writerows(rows)
+    path.write_text(out.getvalue())
+    before = snapshot(run_dir)
+    assert cli.main(["train", "--resume", run_dir]) == 2
+    line = one_line_error(capsys, "line 2: episodes = 'lots' is not a number")
+    assert METRICS in line
+    assert snapshot(run_dir) == before
+    with pytest.raises(RunError, match="episodes = 'lots'"):  # the study's reader too
+        read_metrics(run_dir)
 
 
 # --- golden files ---------------------------------------------------------------------
