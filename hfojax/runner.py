@@ -463,8 +463,8 @@ def read_metrics_rows(path: str) -> list[dict]:
         for column in METRIC_COLUMNS:
             value = row.get(column)
             try:
-                float(value or "nan")  # empty: a metric this agent does not have
-            except (TypeError, ValueError):
+                float(value or "nan")  # empty or absent: a metric this run does not have
+            except ValueError:
                 raise RunError(f"{path}, line {line}: {column} = {value!r} is not a "
                                f"number") from None
     return [r for _, r in whole]
