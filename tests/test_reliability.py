@@ -8,7 +8,6 @@ and are marked `slow` (`pytest -m slow tests/test_reliability.py`).
 from __future__ import annotations
 
 import csv
-import io
 import json
 import os
 from pathlib import Path
@@ -591,14 +590,12 @@ def test_resume_drops_a_torn_row(tail, saved_run, tmp_path):
 
 def test_a_hand_edited_metrics_value_is_one_line(saved_run, tmp_path, capsys):
     run_dir = copy_run(saved_run, str(tmp_path / "run"))
-    path = Path(run_dir, METRICS)
-    rows = list(csv.DictReader(io.StringIO(path.read_text())))
+    rows = read_rows(run_dir, drop=())
     rows[0]["episodes"] = "lots"
-    out = io.StringIO()
-    writer = csv.DictWriter(out, METRIC_COLUMNS)
-    writer.writeheader()
-    writer.writerows(rows)
-    path.write_text(out.getvalue())
+    with open(os.path.join(run_dir, METRICS), "w", newline="") as f:
+        writer = csv.DictWriter(f, METRIC_COLUMNS)
+        writer.writeheader()
+        writer.writerows(rows)
     before = snapshot(run_dir)
     assert cli.main(["train", "--resume", run_dir]) == 2
     line = one_line_error(capsys, "line 2: episodes = 'lots' is not a number")
