@@ -61,6 +61,10 @@ METRIC_COLUMNS = (
     "timeouts", "kicks", "mean_return", "mean_length", "epsilon", "critic_loss", "actor_loss", "q",
     "explorer_critic_loss", "predictor_loss", "intrinsic_mean", "replay_size",
     "replay_mean_return", "select_success", "first_goal_iteration", "wall_s")
+# The columns `_rows` writes as integers, which the readers parse with `int`.
+INTEGER_COLUMNS = frozenset((
+    "seed", "chunk", "iteration", "env_steps", "episodes", "goals", "outs", "timeouts",
+    "kicks", "replay_size", "first_goal_iteration"))
 
 
 def platform() -> str:
@@ -462,11 +466,14 @@ def read_metrics_rows(path: str) -> list[dict]:
     for line, row in whole:
         for column in METRIC_COLUMNS:
             value = row.get(column)
+            if value in (None, ""):
+                continue  # a metric this run does not have
+            integer = column in INTEGER_COLUMNS
             try:
-                float(value or "nan")  # empty or absent: a metric this run does not have
+                (int if integer else float)(value)
             except ValueError:
-                raise RunError(f"{path}, line {line}: {column} = {value!r} is not a "
-                               f"number") from None
+                raise RunError(f"{path}, line {line}: {column} = {value!r} is not "
+                               f"{'an integer' if integer else 'a number'}") from None
     return [r for _, r in whole]
 
 

@@ -588,20 +588,25 @@ def test_resume_drops_a_torn_row(tail, saved_run, tmp_path):
     assert all(None not in r.values() and "" not in (r["seed"], r["chunk"]) for r in rows)
 
 
-def test_a_hand_edited_metrics_value_is_one_line(saved_run, tmp_path, capsys):
+@pytest.mark.parametrize("column,value,kind", [
+    ("episodes", "lots", "an integer"),
+    ("kicks", "1.5", "an integer"),  # a number, but not the integer the readers parse
+    ("goal_rate", "high", "a number")])
+def test_a_hand_edited_metrics_value_is_one_line(saved_run, tmp_path, capsys, column, value,
+                                                 kind):
     run_dir = copy_run(saved_run, str(tmp_path / "run"))
     rows = read_rows(run_dir, drop=())
-    rows[0]["episodes"] = "lots"
+    rows[0][column] = value
     with open(os.path.join(run_dir, METRICS), "w", newline="") as f:
         writer = csv.DictWriter(f, METRIC_COLUMNS)
         writer.writeheader()
         writer.writerows(rows)
     before = snapshot(run_dir)
     assert cli.main(["train", "--resume", run_dir]) == 2
-    line = one_line_error(capsys, "line 2: episodes = 'lots' is not a number")
+    line = one_line_error(capsys, f"line 2: {column} = '{value}' is not {kind}")
     assert METRICS in line
     assert snapshot(run_dir) == before
-    with pytest.raises(RunError, match="episodes = 'lots'"):  # the study's reader too
+    with pytest.raises(RunError, match=f"{column} = '{value}'"):  # the study's reader too
         read_metrics(run_dir)
 
 
