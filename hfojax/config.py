@@ -23,7 +23,7 @@ from hfojax.errors import InputError
 from hfojax.params import REWARD_BINARY, REWARD_HAND_CRAFTED
 
 EPSILON_SCHEDULES = ("paper", "reference", "linear")
-NOVELTIES = ("forward", "rnd")
+NOVELTIES = ("forward", "rnd", "icm")
 LEARNERS = ("p-ddpg", "mp-dqn")
 EXPLORER_CHOICES = ("step", "episode")
 
@@ -56,7 +56,8 @@ class Config:
     init_std: float = 0.01  # [P][H] N(0, 0.01) weights, zero biases
     predictor_hidden: tuple = (1024, 512, 256, 128)  # [P] (same MLP shape)
     predict_delta: bool = True  # [F] s' - s; [P][R] s', which takes off sooner here (RESULTS.md)
-    novelty: str = "forward"  # [P] forward model P(s, a); "rnd": Burda et al. 2018 (ALGORITHM.md)
+    # [P] forward model P(s, a); "rnd": Burda et al. 2018; "icm": Pathak et al. 2017 (ALGORITHM.md)
+    novelty: str = "forward"
     # --- DDPG ---
     # [P][H] parametrised-action DDPG; "mp-dqn": not in the paper, a Q per discrete action
     # (Bester et al. 2019, Multi-Pass DQN), the kind picked by the critic (hfojax.ddpg)

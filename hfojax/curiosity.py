@@ -2,11 +2,13 @@
 Exploration"): the forward model P(s, a) -> (s', r), trained on
 ||P(s, a) - (s', r)||^2, its prediction error being the explorer's intrinsic
 reward. The same functions serve RND (``novelty="rnd"``: f_hat(s') against a
-fixed random f(s'), ALGORITHM.md's "swappable novelty").
+fixed random f(s')) and ICM (``novelty="icm"``: the forward model's error in the
+features of an inverse model), ALGORITHM.md's "swappable novelty".
 
 Pure functions of a ``PredictorState`` pytree; the novelty module
-(``hfojax.networks.Predictor`` or ``RandomNetworkDistillation``, each with an
-``error(obs, action, next_obs, reward)`` method) and ``PredictorHyper`` are
+(``hfojax.networks.Predictor``, ``RandomNetworkDistillation`` or
+``IntrinsicCuriosityModule``, each with ``error`` and ``loss`` methods of (obs, action,
+next_obs, reward)) and ``PredictorHyper`` are
 static arguments.
 """
 
@@ -65,7 +67,7 @@ def init_predictor(
     """Fresh predictor state."""
     obs = jnp.zeros((1, state_dim), jnp.float32)
     params = predictor.init(key, obs, jnp.zeros((1, action_dim), jnp.float32), obs,
-                            jnp.zeros((1,), jnp.float32), method="error")
+                            jnp.zeros((1,), jnp.float32), method="loss")
     return PredictorState(
         params=params,
         opt_state=make_predictor_optimizer(hyper).init(params),
@@ -99,14 +101,17 @@ def predictor_loss(
     *,
     predictor: nn.Module,
 ) -> chex.Array:
-    """L_P = mean over the batch of ||P(s, a) - (s', r)||^2 (the paper).
+    """The novelty model's ``loss``: for the paper's forward model L_P = mean over the
+    batch of ||P(s, a) - (s', r)||^2, the same of f_hat(s') - f(s') for RND
+    (``networks.SquaredError``), ICM's own for ICM.
 
     The squared error is summed over the state_dim + 1 outputs; the authors'
     code (torch ``mse_loss``) averages over them instead, a constant factor
     state_dim + 1 smaller.
     """
-    err = prediction_error(params, obs, action, next_obs, reward, predictor=predictor)
-    return jnp.mean(jnp.sum(jnp.square(err), axis=-1))
+    chex.assert_rank([obs, action, next_obs, reward], [2, 2, 2, 1])
+    chex.assert_equal_shape_prefix([obs, action, next_obs, reward], 1)
+    return predictor.apply(params, obs, action, next_obs, reward, method="loss")
 
 
 def intrinsic_reward(

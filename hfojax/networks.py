@@ -17,6 +17,7 @@ import chex
 import flax.linen as nn
 import jax
 import jax.numpy as jnp
+import optax
 
 from hfojax import actions
 from hfojax.errors import InputError
@@ -149,7 +150,15 @@ class MultiPassCritic(nn.Module):
         return q
 
 
-class Predictor(nn.Module):
+class SquaredError:
+    """The loss of a novelty model trained on its own error (the paper's forward model,
+    RND): the mean over the batch of ``error``'s squares summed over its outputs."""
+
+    def loss(self, obs, action, next_obs, reward) -> chex.Array:
+        return jnp.mean(jnp.sum(jnp.square(self.error(obs, action, next_obs, reward)), -1))
+
+
+class Predictor(SquaredError, nn.Module):
     """CE forward model P(s, a) -> (s', r) (the paper, Curious Exploration).
 
     Returns ``[B, state_dim + 1]``: the predicted next state, then the
@@ -183,7 +192,7 @@ class Predictor(nn.Module):
         return self(obs, action) - jnp.concatenate([next_obs, reward[:, None]], axis=-1)
 
 
-class RandomNetworkDistillation(nn.Module):
+class RandomNetworkDistillation(SquaredError, nn.Module):
     """RND novelty (Burda et al. 2018; ALGORITHM.md, "swappable novelty"): a
     trained network f_hat(s') regresses a fixed, randomly initialised f(s').
 
@@ -208,6 +217,64 @@ class RandomNetworkDistillation(nn.Module):
         target = MLP(self.hidden, self.out_dim, self.activation, 0.0, name="target")
         f_hat = MLP(self.hidden, self.out_dim, self.activation, self.init_std, name="predictor")
         return f_hat(next_obs) - jax.lax.stop_gradient(target(next_obs))
+
+
+class IntrinsicCuriosityModule(nn.Module):
+    """ICM novelty (Pathak, Agrawal, Efros and Darrell 2017; ALGORITHM.md, "swappable
+    novelty"): features phi(s), an inverse model that predicts the action from (phi(s),
+    phi(s')) and a forward model that predicts phi(s') from (phi(s), a).
+
+    ``error`` is phi_hat(s') - phi(s'), [B, feature_dim], the forward model's error in
+    feature space. phi is trained to tell the actions apart, so it has no cause to encode
+    a part of s' that no action changes (Pathak et al.'s answer to the "noisy TV" that
+    the paper's discussion warns of). ``loss`` is Pathak et al.'s (1 - beta) L_I +
+    beta L_F (their beta 0.2), both terms training phi as in their code:
+    L_F = ||phi_hat(s') - phi(s')||^2 / 2, and L_I the cross-entropy of the kind played
+    (the argmax of the flat action's scores) plus the squared error of that kind's
+    parameters in [-1, 1] units (``actions.normalize`` unless the actions already are),
+    each a mean over the batch.
+    """
+
+    n_kinds: int
+    normalized_actions: bool
+    dash_power_min: float = 0.0
+    feature_dim: int = 64
+    beta: float = 0.2
+    hidden: tuple[int, ...] = PAPER_HIDDEN
+    activation: str = PAPER_ACTIVATION
+    init_std: float = PAPER_INIT_STD
+
+    def setup(self):
+        mlp = functools.partial(MLP, self.hidden, activation=self.activation,
+                                init_std=self.init_std)
+        self.phi = mlp(self.feature_dim)
+        self.forward_model = mlp(self.feature_dim)
+        self.inverse_model = mlp(actions.flat_dim(self.n_kinds))
+
+    def _forward_error(self, phi, action, phi_next):
+        return self.forward_model(jnp.concatenate([phi, action], axis=-1)) - phi_next
+
+    def error(self, obs, action, next_obs, reward) -> chex.Array:
+        del reward
+        chex.assert_rank([obs, action, next_obs], 2)
+        chex.assert_equal_shape([obs, next_obs])
+        return self._forward_error(self.phi(obs), action, self.phi(next_obs))
+
+    def loss(self, obs, action, next_obs, reward) -> chex.Array:
+        del reward
+        phi, phi_next = self.phi(obs), self.phi(next_obs)
+        forward = 0.5 * jnp.mean(jnp.sum(jnp.square(
+            self._forward_error(phi, action, phi_next)), -1))
+        unit = action if self.normalized_actions else actions.normalize(
+            action, self.n_kinds, self.dash_power_min)
+        guess = self.inverse_model(jnp.concatenate([phi, phi_next], axis=-1))
+        k = self.n_kinds
+        kind = jnp.argmax(action[:, :k], axis=-1)
+        mask = jnp.asarray(actions.param_mask(k))[kind]
+        inverse = jnp.mean(
+            optax.softmax_cross_entropy_with_integer_labels(guess[:, :k], kind)
+            + jnp.sum(mask * jnp.square(guess[:, k:] - unit[:, k:]), -1))
+        return (1.0 - self.beta) * inverse + self.beta * forward
 
 
 def make_actor(
@@ -240,10 +307,18 @@ def make_predictor(
     activation: str = PAPER_ACTIVATION,
     init_std: float = PAPER_INIT_STD,
     novelty: str = "forward",
+    n_kinds: int = 3,
+    normalized_actions: bool = False,
+    dash_power_min: float = 0.0,
 ) -> nn.Module:
-    """The CE novelty model: the paper's forward model (``novelty="forward"``)
-    or RND (``"rnd"``), with the paper's architecture unless overridden. Both
-    have ``error(obs, action, next_obs, reward)``."""
+    """The CE novelty model: the paper's forward model (``novelty="forward"``), RND
+    (``"rnd"``) or ICM (``"icm"``, which reads the flat action's layout: ``n_kinds``,
+    ``normalized_actions``, ``dash_power_min``), with the paper's architecture unless
+    overridden. Each has ``error`` and ``loss`` of (obs, action, next_obs, reward)."""
+    if novelty == "icm":
+        return IntrinsicCuriosityModule(n_kinds, normalized_actions, dash_power_min,
+                                        hidden=tuple(hidden), activation=activation,
+                                        init_std=init_std)
     if novelty == "rnd":
         return RandomNetworkDistillation(state_dim, hidden=tuple(hidden), activation=activation,
                                          init_std=init_std)

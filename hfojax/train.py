@@ -109,7 +109,8 @@ def make_nets(config: Config, action_dim: int, state_dim: int) -> Nets:
                                     multi_pass_kinds=config.n_kinds if mp else 0),
         predictor=networks.make_predictor(state_dim, config.predict_delta,
                                           config.predictor_hidden, config.activation,
-                                          config.init_std, config.novelty))
+                                          config.init_std, config.novelty, config.n_kinds,
+                                          config.normalized_actions, config.dash_power_min))
 
 
 class Trainer:

@@ -109,3 +109,44 @@ def test_rnd_novelty_trains_its_predictor_only_and_falls_on_seen_states():
     )
     jax.tree.map(np.testing.assert_array_equal,
                  fresh.params["params"]["target"], state.params["params"]["target"])
+
+
+def test_icm_novelty_learns_the_kinds_and_trains_all_its_parts():
+    """ICM (Pathak et al. 2017): on transitions where each kind moves its own block of the
+    state by its parameter, and a block is noise that no action moves, the loss falls, the
+    inverse model tells the kinds apart, and the features, forward and inverse models all
+    train; the intrinsic reward is phi_hat(s')'s distance to phi(s')."""
+    n_kinds, n = 3, 256
+    icm = networks.make_predictor(S, hidden=(64, 64), init_std=0.0, novelty="icm",
+                                  n_kinds=n_kinds, normalized_actions=True)
+    k_obs, k_act, k_noise = jax.random.split(jax.random.PRNGKey(1), 3)
+    obs = jax.random.normal(k_obs, (n, S))
+    action = jax.random.uniform(k_act, (n, A), minval=-1.0, maxval=1.0)
+    kind = jnp.argmax(action[:, :n_kinds], axis=-1)
+    param = action[jnp.arange(n), n_kinds + jnp.array([0, 2, 3])[kind]]  # power or direction
+    effect = jnp.zeros((n, S)).at[jnp.arange(n)[:, None], 5 * kind[:, None] + jnp.arange(5)].set(
+        param[:, None])
+    noise = jnp.zeros((n, S)).at[:, 50:].set(jax.random.normal(k_noise, (n, S - 50)))
+    batch = {"obs": obs, "action": action, "next_obs": obs + effect + noise}
+    reward = jnp.zeros(n)
+    state = curiosity.init_predictor(jax.random.PRNGKey(0), predictor=icm, hyper=HYPER,
+                                     state_dim=S, action_dim=A)
+    step = jax.jit(functools.partial(curiosity.predictor_update, predictor=icm, hyper=HYPER))
+    trained, losses = jax.lax.scan(lambda s, _: step(s, batch, reward), state, None, length=300)
+    assert bool(jnp.all(jnp.isfinite(losses))) and float(losses[-1]) < 0.5 * float(losses[0])
+
+    def guess_kind(module, o, nxt):
+        return jnp.argmax(module.inverse_model(jnp.concatenate(
+            [module.phi(o), module.phi(nxt)], -1))[:, :n_kinds], -1)
+
+    guessed = icm.apply(trained.params, obs, batch["next_obs"], method=guess_kind)
+    assert float(jnp.mean(guessed == kind)) > 0.9
+    for part in ("phi", "forward_model", "inverse_model"):
+        moved = jax.tree.map(lambda a, b: float(jnp.abs(a - b).max()),
+                             state.params["params"][part], trained.params["params"][part])
+        assert min(jax.tree.leaves(moved)) > 0.0, part
+    args = (trained.params, obs, action, batch["next_obs"], reward)
+    err = curiosity.prediction_error(*args, predictor=icm)
+    assert err.shape == (n, 64)
+    np.testing.assert_allclose(curiosity.intrinsic_reward(*args, predictor=icm),
+                               jnp.linalg.norm(err, axis=-1), rtol=1e-5)
