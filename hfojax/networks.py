@@ -150,12 +150,17 @@ class MultiPassCritic(nn.Module):
         return q
 
 
+def mean_squared_norm(err: chex.Array) -> chex.Array:
+    """The mean over the batch of ||err||^2, the squares summed over the outputs [B, K]."""
+    return jnp.mean(jnp.sum(jnp.square(err), -1))
+
+
 class SquaredError:
     """The loss of a novelty model trained on its own error (the paper's forward model,
-    RND): the mean over the batch of ``error``'s squares summed over its outputs."""
+    RND): ``mean_squared_norm`` of ``error``."""
 
     def loss(self, obs, action, next_obs, reward) -> chex.Array:
-        return jnp.mean(jnp.sum(jnp.square(self.error(obs, action, next_obs, reward)), -1))
+        return mean_squared_norm(self.error(obs, action, next_obs, reward))
 
 
 class Predictor(SquaredError, nn.Module):
@@ -263,8 +268,7 @@ class IntrinsicCuriosityModule(nn.Module):
     def loss(self, obs, action, next_obs, reward) -> chex.Array:
         del reward
         phi, phi_next = self.phi(obs), self.phi(next_obs)
-        forward = 0.5 * jnp.mean(jnp.sum(jnp.square(
-            self._forward_error(phi, action, phi_next)), -1))
+        forward = 0.5 * mean_squared_norm(self._forward_error(phi, action, phi_next))
         unit = action if self.normalized_actions else actions.normalize(
             action, self.n_kinds, self.dash_power_min)
         guess = self.inverse_model(jnp.concatenate([phi, phi_next], axis=-1))
