@@ -78,6 +78,10 @@ class Config:
     # y - alpha (Q'(s, mu'(s)) - Q'(s, a)), to widen its action gap; 0: off (hfojax.ddpg)
     advantage_alpha: float = 0.0
     predictor_lr: float = 1e-3  # [R]
+    # Not in the paper: predictor Adam steps per update round, the first on the DDPGs' batch,
+    # each other on a batch of its own (hfojax.train), so that the predictor learns the turn's
+    # rotation sooner (RESULTS.md, "Why Curious Exploration does not take off here")
+    predictor_updates: int = 1
     batch_size: int = 32  # [H]; [R] 256
     replay_capacity: int = 500_000  # [H]; [R] 1e6
     rmr_alpha: float = 1.0  # [P] f = exp(-alpha * return)
@@ -196,7 +200,7 @@ def _check(cfg: Config) -> Config:
         fail("activation", "must be leaky_relu, relu or tanh")
     positive_int = ("n_envs", "batch_size", "replay_capacity", "update_every", "train_iters",
                     "chunk_iters", "eval_episodes", "frames_per_trial", "untouched_time",
-                    "epsilon_anneal_updates")
+                    "epsilon_anneal_updates", "predictor_updates")
     for name in positive_int:
         v = getattr(cfg, name)
         if not _is_int(v) or v < 1:

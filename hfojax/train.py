@@ -18,7 +18,8 @@ One iteration (`Trainer.iteration`), read top to bottom:
    Monte Carlo returns (`hfojax.staging`) and enters the replay (FIFO or RMR);
 5. anneal epsilon;
 6. `updates_per_iter` rounds of exploiter DDPG, explorer DDPG and predictor
-   updates on replay batches, every `update_every` iterations once learning
+   updates on replay batches (and `predictor_updates - 1` more predictor steps
+   per round, not in the paper), every `update_every` iterations once learning
    has started (after `warmup_iters`, and once the replay holds a batch). The
    explorer learns the intrinsic return of its episode [P][R], or, with
    `explorer_episodic=False`, a non-episodic one that bootstraps through
@@ -249,10 +250,23 @@ class Trainer:
             predictor, pred_loss = curiosity.predictor_update(
                 predictor, batch, batch["reward"], predictor=self.nets.predictor,
                 hyper=self.pred_hyper)
+            if c.predictor_updates > 1:
+                predictor = self._more_predictor_updates(predictor, replay_state, key)
             metrics.update(explorer_critic_loss=me["critic_loss"],
                            explorer_actor_loss=me["actor_loss"], predictor_loss=pred_loss,
                            finite=m["finite"] & me["finite"] & jnp.isfinite(pred_loss))
         return (exploiter, explorer, predictor, replay_state), metrics
+
+    def _more_predictor_updates(self, predictor, replay_state, key):
+        """`predictor_updates - 1` more predictor steps, each on a fresh replay batch; the
+        keys fold from the round's, so its DDPG batch is the one it would draw without."""
+        def step(predictor, k):
+            batch = self.buffer.sample(replay_state, k, self.config.batch_size)
+            return curiosity.predictor_update(predictor, batch, batch["reward"],
+                                              predictor=self.nets.predictor,
+                                              hyper=self.pred_hyper)[0], None
+        keys = jax.random.split(jax.random.fold_in(key, 1), self.config.predictor_updates - 1)
+        return jax.lax.scan(step, predictor, keys)[0]
 
     def _updates(self, agents, key):
         """`updates_per_iter` update rounds; `agents` = (exploiter, explorer, predictor, replay)."""

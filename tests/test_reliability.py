@@ -283,6 +283,7 @@ def no_training(monkeypatch):
     ({"lr_actor": True}, "Config.lr_actor = True: must be a finite number > 0"),
     ({"rmr_alpha": float("inf")}, "Config.rmr_alpha = inf: must be a finite number"),
     ({"select_episodes": -1}, "Config.select_episodes = -1: must be an integer >= 0"),
+    ({"predictor_updates": 0}, "Config.predictor_updates = 0: must be an integer >= 1"),
     ({"n_kinds": 3.0}, "Config.n_kinds = 3.0: must be 3 or 4"),
     ({"reward_kind": True}, "Config.reward_kind = True: must be 0 (binary) or 1 (hand-crafted)"),
     ({"hidden": [True, 64]}, "Config.hidden = (True, 64): must be a non-empty tuple of positive"),

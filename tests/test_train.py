@@ -179,6 +179,24 @@ def _one_update_round(cfg):
         exploiter, explorer)
 
 
+def test_more_predictor_updates_train_only_the_predictor():
+    """predictor_updates = 3: one update round takes 3 predictor steps, the first on the
+    DDPGs' batch; the exploiter and explorer are those of one step (their batch is kept)."""
+    cfg = make_config("quick", "ce-rmr", **TINY)
+    trainer, state, _, one = _one_update_round(cfg)
+    more = train_lib.Trainer(dataclasses.replace(cfg, predictor_updates=3))
+    agents = (state.exploiter, state.explorer, state.predictor, state.replay)
+    (*got, predictor, _), metrics = more._update_round(agents, jax.random.PRNGKey(4))
+    for a, b in zip(jax.tree.leaves(got), jax.tree.leaves(one)):
+        np.testing.assert_array_equal(a, b)
+    (_, _, single, _), single_metrics = trainer._update_round(agents, jax.random.PRNGKey(4))
+    assert int(predictor.step) == int(state.predictor.step) + 3
+    assert int(single.step) == int(state.predictor.step) + 1
+    assert float(metrics["predictor_loss"]) == float(single_metrics["predictor_loss"])
+    assert not np.allclose(jax.tree.leaves(predictor.params)[0],
+                           jax.tree.leaves(single.params)[0])
+
+
 def test_non_episodic_explorer_bootstraps_through_episode_ends():
     """explorer_episodic=False: the explorer's update sees no terminal and no
     Monte Carlo term (beta 0: any stored return gives the same update); the
