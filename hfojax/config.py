@@ -79,8 +79,8 @@ class Config:
     advantage_alpha: float = 0.0
     predictor_lr: float = 1e-3  # [R]
     # Not in the paper: predictor Adam steps per update round, the first on the DDPGs' batch,
-    # each other on a batch of its own (hfojax.train), so that the predictor learns the turn's
-    # rotation sooner (RESULTS.md, "Why Curious Exploration does not take off here")
+    # each other on a batch of its own (hfojax.train), for the predictor to learn the turn's
+    # rotation sooner; 8 did not take the explorer off sooner (RESULTS.md, "What was tried")
     predictor_updates: int = 1
     batch_size: int = 32  # [H]; [R] 256
     replay_capacity: int = 500_000  # [H]; [R] 1e6
