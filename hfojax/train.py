@@ -250,23 +250,27 @@ class Trainer:
             predictor, pred_loss = curiosity.predictor_update(
                 predictor, batch, batch["reward"], predictor=self.nets.predictor,
                 hyper=self.pred_hyper)
+            finite = m["finite"] & me["finite"] & jnp.isfinite(pred_loss)
             if c.predictor_updates > 1:
-                predictor = self._more_predictor_updates(predictor, replay_state, key)
+                predictor, more_losses = self._more_predictor_updates(predictor, replay_state,
+                                                                      key)
+                finite = finite & jnp.all(jnp.isfinite(more_losses))
             metrics.update(explorer_critic_loss=me["critic_loss"],
                            explorer_actor_loss=me["actor_loss"], predictor_loss=pred_loss,
-                           finite=m["finite"] & me["finite"] & jnp.isfinite(pred_loss))
+                           finite=finite)
         return (exploiter, explorer, predictor, replay_state), metrics
 
     def _more_predictor_updates(self, predictor, replay_state, key):
-        """`predictor_updates - 1` more predictor steps, each on a fresh replay batch; the
-        keys fold from the round's, so its DDPG batch is the one it would draw without."""
+        """`predictor_updates - 1` more predictor steps, each on a fresh replay batch, and
+        their losses; the keys fold from the round's, so its DDPG batch is the one it would
+        draw without."""
         def step(predictor, k):
             batch = self.buffer.sample(replay_state, k, self.config.batch_size)
             return curiosity.predictor_update(predictor, batch, batch["reward"],
                                               predictor=self.nets.predictor,
-                                              hyper=self.pred_hyper)[0], None
+                                              hyper=self.pred_hyper)
         keys = jax.random.split(jax.random.fold_in(key, 1), self.config.predictor_updates - 1)
-        return jax.lax.scan(step, predictor, keys)[0]
+        return jax.lax.scan(step, predictor, keys)
 
     def _updates(self, agents, key):
         """`updates_per_iter` update rounds; `agents` = (exploiter, explorer, predictor, replay)."""

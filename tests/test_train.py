@@ -193,6 +193,7 @@ def test_more_predictor_updates_train_only_the_predictor():
     assert int(predictor.step) == int(state.predictor.step) + 3
     assert int(single.step) == int(state.predictor.step) + 1
     assert float(metrics["predictor_loss"]) == float(single_metrics["predictor_loss"])
+    assert bool(metrics["finite"])
     assert not np.allclose(jax.tree.leaves(predictor.params)[0],
                            jax.tree.leaves(single.params)[0])
 
