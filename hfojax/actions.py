@@ -86,6 +86,11 @@ def normalize(flat: jax.Array, n_kinds: int, dash_power_min: float = 0.0) -> jax
     return (jnp.asarray(flat) - lo) / (0.5 * (hi - lo)) - 1.0
 
 
+def greedy_kind(flat: jax.Array, n_kinds: int) -> jax.Array:
+    """Index (int32) of the highest-scoring discrete action, over the last axis."""
+    return jnp.argmax(flat[..., :n_kinds], axis=-1).astype(jnp.int32)
+
+
 def from_flat(flat: jax.Array, n_kinds: int) -> Action:
     """Map one flat actor output to an Action (argmax over the scores).
 
@@ -93,7 +98,7 @@ def from_flat(flat: jax.Array, n_kinds: int) -> Action:
     """
     flat = jnp.asarray(flat, jnp.float32)
     scores, prm = flat[:n_kinds], flat[n_kinds:]
-    kind = jnp.argmax(scores).astype(jnp.int32)
+    kind = greedy_kind(flat, n_kinds)
     kind = jnp.where(jnp.all(jnp.isfinite(scores)), kind, -1)
     power = jnp.float32(0.0)
     direction = jnp.float32(0.0)

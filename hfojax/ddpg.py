@@ -207,11 +207,6 @@ def policy(params: Any, obs: chex.Array, *, actor: nn.Module, critic: nn.Module)
     return jnp.concatenate([jax.nn.one_hot(jnp.argmax(q, axis=-1), critic.n_kinds), x], axis=-1)
 
 
-def greedy_kind(flat: chex.Array, n_kinds: int) -> chex.Array:
-    """Index (int32) of the highest-scoring discrete action, over the last axis."""
-    return jnp.argmax(flat[..., :n_kinds], axis=-1).astype(jnp.int32)
-
-
 def critic_step(
     state: AgentState,
     batch: dict[str, chex.Array],

@@ -144,7 +144,7 @@ class MultiPassCritic(nn.Module):
     def __call__(self, obs: chex.Array, action: chex.Array) -> chex.Array:
         chex.assert_rank([obs, action], 2)
         chex.assert_equal_shape_prefix([obs, action], 1)
-        kind = jnp.argmax(action[:, : self.n_kinds], axis=-1).astype(jnp.int32)
+        kind = actions.greedy_kind(action, self.n_kinds)
         q = self._pass(obs, action[:, self.n_kinds:], kind)
         chex.assert_shape(q, (obs.shape[0],))
         return q
@@ -273,7 +273,7 @@ class IntrinsicCuriosityModule(nn.Module):
             action, self.n_kinds, self.dash_power_min)
         guess = self.inverse_model(jnp.concatenate([phi, phi_next], axis=-1))
         k = self.n_kinds
-        kind = jnp.argmax(action[:, :k], axis=-1)
+        kind = actions.greedy_kind(action, k)
         mask = jnp.asarray(actions.param_mask(k))[kind]
         inverse = jnp.mean(
             optax.softmax_cross_entropy_with_integer_labels(guess[:, :k], kind)

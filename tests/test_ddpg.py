@@ -9,7 +9,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from hfojax import ddpg, networks
+from hfojax import actions, ddpg, networks
 
 S, A, B, N_KINDS = 59, 8, 16, 3
 # Bounds of the flat action: 3 scores, dash (power, dir), turn dir, kick (power, dir).
@@ -78,8 +78,8 @@ def test_mixed_target_hand_computed():
 
 def test_act_and_greedy_kind():
     flat = jnp.array([[0.1, 0.9, -0.2, 5.0, 0, 0, 0, 0], [0.3, -1.0, 0.2, -9.0, 0, 0, 0, 0]])
-    np.testing.assert_array_equal(ddpg.greedy_kind(flat, N_KINDS), [1, 0])
-    assert ddpg.greedy_kind(flat, N_KINDS).dtype == jnp.int32
+    np.testing.assert_array_equal(actions.greedy_kind(flat, N_KINDS), [1, 0])
+    assert actions.greedy_kind(flat, N_KINDS).dtype == jnp.int32
     state = _init(jax.random.PRNGKey(0))
     assert ddpg.policy(state.actor_params, jnp.zeros((4, S)), actor=ACTOR, critic=CRITIC).shape == (4, A)
 
@@ -258,7 +258,7 @@ def test_multi_pass_policy_takes_the_critics_argmax():
     flat = ddpg.policy(params, obs, actor=MP_ACTOR, critic=MP_CRITIC)
     x = MP_ACTOR.apply(state.actor_params, obs)
     q = MP_CRITIC.apply(state.critic_params, obs, x, method="per_kind")
-    np.testing.assert_array_equal(ddpg.greedy_kind(flat, N_KINDS), jnp.argmax(q, -1))
+    np.testing.assert_array_equal(actions.greedy_kind(flat, N_KINDS), jnp.argmax(q, -1))
     np.testing.assert_array_equal(flat[:, N_KINDS:], x)
     # Its value is max_k Q_k: the target's bootstrap.
     np.testing.assert_allclose(MP_CRITIC.apply(state.critic_params, obs, flat), q.max(-1),
