@@ -144,6 +144,8 @@ class Trainer:
         # episodes, so it has no Monte Carlo return to mix in: that explorer's target is pure TD.
         self._explorer_update = partial(self._agent_update, hyper=dataclasses.replace(
             self.hyper, advantage_alpha=0.0, beta=self.hyper.beta if c.explorer_episodic else 0.0))
+        self._predictor_update = partial(curiosity.predictor_update, predictor=self.nets.predictor,
+                                         hyper=self.pred_hyper)
 
     def policy_params(self, agent: ddpg.AgentState):
         """The parameters `greedy` reads (`ddpg.policy_params`)."""
@@ -247,9 +249,7 @@ class Trainer:
                 **batch, "terminal": jnp.zeros_like(batch["terminal"])}
             explorer, me = self._explorer_update(explorer, explorer_batch, intrinsic,
                                                  mc_return_int, self.lo, self.hi)
-            predictor, pred_loss = curiosity.predictor_update(
-                predictor, batch, batch["reward"], predictor=self.nets.predictor,
-                hyper=self.pred_hyper)
+            predictor, pred_loss = self._predictor_update(predictor, batch, batch["reward"])
             finite = m["finite"] & me["finite"] & jnp.isfinite(pred_loss)
             if c.predictor_updates > 1:
                 predictor, more_losses = self._more_predictor_updates(predictor, replay_state,
@@ -266,9 +266,7 @@ class Trainer:
         draw without."""
         def step(predictor, k):
             batch = self.buffer.sample(replay_state, k, self.config.batch_size)
-            return curiosity.predictor_update(predictor, batch, batch["reward"],
-                                              predictor=self.nets.predictor,
-                                              hyper=self.pred_hyper)
+            return self._predictor_update(predictor, batch, batch["reward"])
         keys = jax.random.split(jax.random.fold_in(key, 1), self.config.predictor_updates - 1)
         return jax.lax.scan(step, predictor, keys)
 
