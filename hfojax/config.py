@@ -24,6 +24,7 @@ from hfojax.params import REWARD_BINARY, REWARD_HAND_CRAFTED
 
 EPSILON_SCHEDULES = ("paper", "reference", "linear")
 NOVELTIES = ("forward", "rnd", "icm")
+NOVELTY_FEATURES = ("all", "unrotated")
 LEARNERS = ("p-ddpg", "mp-dqn")
 EXPLORER_CHOICES = ("step", "episode")
 
@@ -58,6 +59,10 @@ class Config:
     predict_delta: bool = True  # [F] s' - s; [P][R] s', which takes off sooner here (RESULTS.md)
     # [P] forward model P(s, a); "rnd": Burda et al. 2018; "icm": Pathak et al. 2017 (ALGORITHM.md)
     novelty: str = "forward"
+    # [P] "all": the forward model's error counts every feature. "unrotated": not in the
+    # paper, it skips the 26 body-relative angle features, which a turn rotates all at once
+    # (features.BODY_RELATIVE_ANGLES; RESULTS.md, "turning pays the explorer most")
+    novelty_features: str = "all"
     # --- DDPG ---
     # [P][H] parametrised-action DDPG; "mp-dqn": not in the paper, a Q per discrete action
     # (Bester et al. 2019, Multi-Pass DQN), the kind picked by the critic (hfojax.ddpg)
@@ -187,11 +192,13 @@ def _check(cfg: Config) -> Config:
         fail("agent", f"must be one of {sorted(AGENTS)}")
     if cfg.preset not in PRESETS:
         fail("preset", f"must be one of {sorted(PRESETS)}")
-    for name, allowed in (("novelty", NOVELTIES), ("learner", LEARNERS),
-                          ("explorer_choice", EXPLORER_CHOICES),
+    for name, allowed in (("novelty", NOVELTIES), ("novelty_features", NOVELTY_FEATURES),
+                          ("learner", LEARNERS), ("explorer_choice", EXPLORER_CHOICES),
                           ("epsilon_schedule", EPSILON_SCHEDULES)):
         if getattr(cfg, name) not in allowed:
             fail(name, f"must be one of {list(allowed)}")
+    if cfg.novelty_features != "all" and cfg.novelty != "forward":
+        fail("novelty_features", "must be 'all' unless novelty is 'forward'")
     if not _is_int(cfg.n_kinds) or cfg.n_kinds not in (3, 4):
         fail("n_kinds", "must be 3 or 4")
     if not _is_int(cfg.reward_kind) or cfg.reward_kind not in (REWARD_BINARY, REWARD_HAND_CRAFTED):

@@ -170,7 +170,9 @@ class Predictor(SquaredError, nn.Module):
     predicted reward, always in the space of the target ``concat(s', r)``.
     With ``predict_delta`` the network's first ``state_dim`` outputs are
     s' - s and ``s`` is added back before returning (FINDINGS.md: predicting
-    the difference mattered).
+    the difference mattered). The features listed in ``unscored`` (not in the
+    paper) count nothing: their error is zero, so they neither train the
+    network nor pay the explorer.
     """
 
     state_dim: int
@@ -178,6 +180,7 @@ class Predictor(SquaredError, nn.Module):
     hidden: tuple[int, ...] = PAPER_HIDDEN
     activation: str = PAPER_ACTIVATION
     init_std: float = PAPER_INIT_STD
+    unscored: tuple[int, ...] = ()
 
     @nn.compact
     def __call__(self, obs: chex.Array, action: chex.Array) -> chex.Array:
@@ -192,9 +195,12 @@ class Predictor(SquaredError, nn.Module):
         return out
 
     def error(self, obs, action, next_obs, reward) -> chex.Array:
-        """P(s, a) - concat(s', r): [B, state_dim + 1]."""
+        """P(s, a) - concat(s', r): [B, state_dim + 1], zero at ``unscored``."""
         chex.assert_rank([next_obs, reward], [2, 1])
-        return self(obs, action) - jnp.concatenate([next_obs, reward[:, None]], axis=-1)
+        err = self(obs, action) - jnp.concatenate([next_obs, reward[:, None]], axis=-1)
+        if self.unscored:
+            err = err.at[:, jnp.asarray(self.unscored)].set(0.0)
+        return err
 
 
 class RandomNetworkDistillation(SquaredError, nn.Module):
@@ -314,11 +320,13 @@ def make_predictor(
     n_kinds: int = 3,
     normalized_actions: bool = False,
     dash_power_min: float = 0.0,
+    unscored: tuple[int, ...] = (),
 ) -> nn.Module:
-    """The CE novelty model: the paper's forward model (``novelty="forward"``), RND
-    (``"rnd"``) or ICM (``"icm"``, which reads the flat action's layout: ``n_kinds``,
-    ``normalized_actions``, ``dash_power_min``), with the paper's architecture unless
-    overridden. Each has ``error`` and ``loss`` of (obs, action, next_obs, reward)."""
+    """The CE novelty model: the paper's forward model (``novelty="forward"``, whose
+    error skips the features ``unscored``), RND (``"rnd"``) or ICM (``"icm"``, which
+    reads the flat action's layout: ``n_kinds``, ``normalized_actions``,
+    ``dash_power_min``), with the paper's architecture unless overridden. Each has
+    ``error`` and ``loss`` of (obs, action, next_obs, reward)."""
     if novelty == "icm":
         return IntrinsicCuriosityModule(n_kinds, normalized_actions, dash_power_min,
                                         hidden=tuple(hidden), activation=activation,
@@ -326,4 +334,5 @@ def make_predictor(
     if novelty == "rnd":
         return RandomNetworkDistillation(state_dim, hidden=tuple(hidden), activation=activation,
                                          init_std=init_std)
-    return Predictor(state_dim, predict_delta, tuple(hidden), activation, init_std)
+    return Predictor(state_dim, predict_delta, tuple(hidden), activation, init_std,
+                     tuple(unscored))

@@ -45,7 +45,8 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
-from hfojax import actions, curiosity, ddpg, networks, replay, schedules, scripted, staging
+from hfojax import (actions, curiosity, ddpg, features, networks, replay, schedules, scripted,
+                    staging)
 from hfojax.config import Config
 from hfojax.env import EnvState, HFOEnv
 from hfojax.params import EnvParams, make_params
@@ -104,6 +105,7 @@ def make_nets(config: Config, action_dim: int, state_dim: int) -> Nets:
     parameters and the critics are multi-pass (`hfojax.ddpg`)."""
     mp = config.learner == "mp-dqn"
     actor_dim = actions.n_params(config.n_kinds) if mp else action_dim
+    unscored = features.BODY_RELATIVE_ANGLES if config.novelty_features == "unrotated" else ()
     return Nets(
         actor=networks.make_actor(actor_dim, config.hidden, config.activation, config.init_std),
         critic=networks.make_critic(config.hidden, config.activation, config.init_std,
@@ -111,7 +113,8 @@ def make_nets(config: Config, action_dim: int, state_dim: int) -> Nets:
         predictor=networks.make_predictor(state_dim, config.predict_delta,
                                           config.predictor_hidden, config.activation,
                                           config.init_std, config.novelty, config.n_kinds,
-                                          config.normalized_actions, config.dash_power_min))
+                                          config.normalized_actions, config.dash_power_min,
+                                          unscored))
 
 
 class Trainer:

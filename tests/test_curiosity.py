@@ -47,6 +47,26 @@ def test_intrinsic_reward_matches_numpy_for_linear_predictor(delta):
     np.testing.assert_allclose(loss, np.mean(expected ** 2), rtol=1e-4)
 
 
+def test_unscored_features_neither_pay_nor_train():
+    unscored = (2, 3, 51)
+    pred = networks.make_predictor(S, hidden=(16,), init_std=0.1, unscored=unscored)
+    state = curiosity.init_predictor(
+        jax.random.PRNGKey(0), predictor=pred, hyper=HYPER, state_dim=S, action_dim=A
+    )
+    batch, reward = _batch(jax.random.PRNGKey(1))
+    moved = batch["next_obs"].at[:, jnp.asarray(unscored)].add(5.0)
+    ir = functools.partial(curiosity.intrinsic_reward, predictor=pred)
+    args = (state.params, batch["obs"], batch["action"])
+    err = curiosity.prediction_error(*args, batch["next_obs"], reward, predictor=pred)
+    assert not np.any(np.asarray(err)[:, unscored])
+    assert np.all(np.asarray(err)[:, 0] != 0)
+    np.testing.assert_array_equal(ir(*args, batch["next_obs"], reward), ir(*args, moved, reward))
+    grads = jax.grad(functools.partial(curiosity.predictor_loss, predictor=pred))(
+        *args, batch["next_obs"], reward)
+    kernel = np.asarray(grads["params"]["MLP_0"]["Dense_1"]["kernel"])
+    assert not np.any(kernel[:, unscored]) and np.all(np.any(kernel[:, :2] != 0, axis=0))
+
+
 def test_predictor_loss_decreases_on_fixed_batch():
     pred = networks.make_predictor(S, hidden=(64, 64))
     state = curiosity.init_predictor(

@@ -305,3 +305,13 @@ def test_random_worlds_in_range():
     for i in [2, 5, 51, 56] + list(range(13, 46, 3)):
         np.testing.assert_allclose(out[:, i] ** 2 + out[:, i + 1] ** 2, 1.0, atol=1e-5)
     np.testing.assert_array_equal(out[:, 8], np.where(np.asarray(frozen) > 0, 1.0, -1.0))
+
+
+@pytest.mark.parametrize("turn", [30.0, -100.0])
+def test_a_turn_changes_only_the_body_relative_angles_and_the_body_angle(turn):
+    # BODY_RELATIVE_ANGLES: the pairs that turning the body rotates (Config.novelty_features)
+    kw = dict(player_pos=(10.0, -5.0), ball_pos=(20.0, 5.0), player_vel=(0.2, 0.1))
+    changed = np.flatnonzero(np.abs(feats(world(body=20.0, **kw))
+                                    - feats(world(body=20.0 + turn, **kw))) > 1e-6)
+    assert len(features.BODY_RELATIVE_ANGLES) == 26
+    np.testing.assert_array_equal(changed, sorted({*features.BODY_RELATIVE_ANGLES, 5, 6}))

@@ -137,9 +137,11 @@ def test_compiled_iteration_copies_no_staged_or_replay_array(agent):
     assert not copies, copies[:3]
 
 
-@pytest.mark.parametrize("agent,novelty", [("ce-rnd-rmr", "rnd"), ("ce-rmr", "icm")])
-def test_novelty_agent_trains_with_finite_losses(agent, novelty):
-    cfg = make_config("quick", agent, **{**TINY, "train_iters": 60, "novelty": novelty})
+@pytest.mark.parametrize("agent,overrides", [
+    ("ce-rnd-rmr", {"novelty": "rnd"}), ("ce-rmr", {"novelty": "icm"}),
+    ("ce-rmr", {"novelty_features": "unrotated"})])
+def test_novelty_agent_trains_with_finite_losses(agent, overrides):
+    cfg = make_config("quick", agent, **{**TINY, "train_iters": 60, **overrides})
     _, metrics = jax.jit(train_lib.make_train(cfg))(jax.random.PRNGKey(0))
     updated = np.asarray(metrics["updated"])
     assert updated.sum() > 0 and bool(np.all(metrics["finite"]))
