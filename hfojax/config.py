@@ -61,7 +61,7 @@ class Config:
     novelty: str = "forward"
     # [P] "all": the forward model's error counts every feature. "unrotated": not in the
     # paper, it skips the 26 body-relative angle features, which a turn rotates all at once
-    # (features.BODY_RELATIVE_ANGLES; RESULTS.md, "turning pays the explorer most")
+    # (features.BODY_RELATIVE_ANGLES; RESULTS.md, "What was tried")
     novelty_features: str = "all"
     # --- DDPG ---
     # [P][H] parametrised-action DDPG; "mp-dqn": not in the paper, a Q per discrete action
