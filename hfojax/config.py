@@ -24,7 +24,7 @@ from hfojax.params import REWARD_BINARY, REWARD_HAND_CRAFTED
 
 EPSILON_SCHEDULES = ("paper", "reference", "linear")
 NOVELTIES = ("forward", "rnd", "icm")
-NOVELTY_FEATURES = ("all", "unrotated")
+NOVELTY_FEATURES = ("all", "unrotated", "unturned")
 LEARNERS = ("p-ddpg", "mp-dqn")
 EXPLORER_CHOICES = ("step", "episode")
 
@@ -59,9 +59,10 @@ class Config:
     predict_delta: bool = True  # [F] s' - s; [P][R] s', which takes off sooner here (RESULTS.md)
     # [P] forward model P(s, a); "rnd": Burda et al. 2018; "icm": Pathak et al. 2017 (ALGORITHM.md)
     novelty: str = "forward"
-    # [P] "all": the forward model's error counts every feature. "unrotated": not in the
-    # paper, it skips the 26 body-relative angle features, which a turn rotates all at once
-    # (features.BODY_RELATIVE_ANGLES; RESULTS.md, "What was tried")
+    # [P] "all": the forward model's error counts every feature. Not in the paper:
+    # "unrotated" skips the 26 body-relative angle features, which a turn rotates all at
+    # once (features.BODY_RELATIVE_ANGLES); "unturned" also the body angle, so every
+    # feature a turn changes (features.TURNED; RESULTS.md, "What was tried")
     novelty_features: str = "all"
     # --- DDPG ---
     # [P][H] parametrised-action DDPG; "mp-dqn": not in the paper, a Q per discrete action

@@ -21,6 +21,8 @@ GOAL_PROXIMITY = 15
 # landmarks (13-45, each pair before its proximity) and the ball (51-52). A turn rotates
 # all 26 by its angle; the body's global angle (5-6) is the one pair it rotates alone.
 BODY_RELATIVE_ANGLES = (2, 3, *(13 + 3 * i + j for i in range(11) for j in (0, 1)), 51, 52)
+BODY_ANGLE = (5, 6)
+TURNED = tuple(sorted((*BODY_RELATIVE_ANGLES, *BODY_ANGLE)))  # every feature a turn changes
 
 # Landmarks of features 13-45, (x, y) in metres (goal centre, posts, penalty
 # box, centre, corners of the HFO half); the posts use goal_width / 2.

@@ -314,4 +314,5 @@ def test_a_turn_changes_only_the_body_relative_angles_and_the_body_angle(turn):
     changed = np.flatnonzero(np.abs(feats(world(body=20.0, **kw))
                                     - feats(world(body=20.0 + turn, **kw))) > 1e-6)
     assert len(features.BODY_RELATIVE_ANGLES) == 26
-    np.testing.assert_array_equal(changed, sorted({*features.BODY_RELATIVE_ANGLES, 5, 6}))
+    np.testing.assert_array_equal(changed, features.TURNED)
+    assert set(features.TURNED) - set(features.BODY_RELATIVE_ANGLES) == set(features.BODY_ANGLE)

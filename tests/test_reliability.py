@@ -285,7 +285,7 @@ def no_training(monkeypatch):
     ({"select_episodes": -1}, "Config.select_episodes = -1: must be an integer >= 0"),
     ({"predictor_updates": 0}, "Config.predictor_updates = 0: must be an integer >= 1"),
     ({"novelty_features": "ball"},
-     "Config.novelty_features = 'ball': must be one of ['all', 'unrotated']"),
+     "Config.novelty_features = 'ball': must be one of ['all', 'unrotated', 'unturned']"),
     ({"novelty": "rnd", "novelty_features": "unrotated"},
      "Config.novelty_features = 'unrotated': must be 'all' unless novelty is 'forward'"),
     ({"n_kinds": 3.0}, "Config.n_kinds = 3.0: must be 3 or 4"),

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from hfojax import train as train_lib
-from hfojax.config import make_config
+from hfojax.config import NOVELTY_FEATURES, make_config
 from hfojax.params import REWARD_HAND_CRAFTED
 
 TINY = dict(n_envs=8, hidden=(32,), predictor_hidden=(32,), batch_size=16,
@@ -135,6 +135,12 @@ def test_compiled_iteration_copies_no_staged_or_replay_array(agent):
     copies = [line for line in hlo.splitlines() if " copy(" in line
               and (f"[{staged}" in line or f"[{cfg.replay_capacity}" in line)]
     assert not copies, copies[:3]
+
+
+@pytest.mark.parametrize("choice", NOVELTY_FEATURES)
+def test_novelty_features_choose_the_unscored_features(choice):
+    nets = train_lib.make_nets(make_config("quick", "ce-rmr", novelty_features=choice), 6, 59)
+    assert nets.predictor.unscored == train_lib.UNSCORED[choice]
 
 
 @pytest.mark.parametrize("agent,overrides", [
