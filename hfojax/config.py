@@ -19,12 +19,13 @@ import json
 import math
 from typing import Any
 
+from hfojax import features
 from hfojax.errors import InputError
 from hfojax.params import REWARD_BINARY, REWARD_HAND_CRAFTED
 
 EPSILON_SCHEDULES = ("paper", "reference", "linear")
 NOVELTIES = ("forward", "rnd", "icm")
-NOVELTY_FEATURES = ("all", "unrotated", "unturned")
+NOVELTY_FEATURES = tuple(features.NOVELTY_UNSCORED)
 LEARNERS = ("p-ddpg", "mp-dqn")
 EXPLORER_CHOICES = ("step", "episode")
 

@@ -23,6 +23,8 @@ GOAL_PROXIMITY = 15
 BODY_RELATIVE_ANGLES = (2, 3, *(13 + 3 * i + j for i in range(11) for j in (0, 1)), 51, 52)
 BODY_ANGLE = (5, 6)
 TURNED = tuple(sorted((*BODY_RELATIVE_ANGLES, *BODY_ANGLE)))  # every feature a turn changes
+# Config.novelty_features: each choice and the features it leaves out of the forward model's error
+NOVELTY_UNSCORED = {"all": (), "unrotated": BODY_RELATIVE_ANGLES, "unturned": TURNED}
 
 # Landmarks of features 13-45, (x, y) in metres (goal centre, posts, penalty
 # box, centre, corners of the HFO half); the posts use goal_width / 2.

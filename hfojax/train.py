@@ -94,10 +94,6 @@ def scripted_actions(config: Config, obs):
     return flat
 
 
-# Config.novelty_features: the features left out of the forward model's error
-UNSCORED = {"all": (), "unrotated": features.BODY_RELATIVE_ANGLES, "unturned": features.TURNED}
-
-
 class Nets(NamedTuple):
     actor: Any
     critic: Any
@@ -109,7 +105,7 @@ def make_nets(config: Config, action_dim: int, state_dim: int) -> Nets:
     parameters and the critics are multi-pass (`hfojax.ddpg`)."""
     mp = config.learner == "mp-dqn"
     actor_dim = actions.n_params(config.n_kinds) if mp else action_dim
-    unscored = UNSCORED[config.novelty_features]
+    unscored = features.NOVELTY_UNSCORED[config.novelty_features]
     return Nets(
         actor=networks.make_actor(actor_dim, config.hidden, config.activation, config.init_std),
         critic=networks.make_critic(config.hidden, config.activation, config.init_std,

@@ -8,6 +8,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from hfojax import features
 from hfojax import train as train_lib
 from hfojax.config import NOVELTY_FEATURES, make_config
 from hfojax.params import REWARD_HAND_CRAFTED
@@ -140,7 +141,7 @@ def test_compiled_iteration_copies_no_staged_or_replay_array(agent):
 @pytest.mark.parametrize("choice", NOVELTY_FEATURES)
 def test_novelty_features_choose_the_unscored_features(choice):
     nets = train_lib.make_nets(make_config("quick", "ce-rmr", novelty_features=choice), 6, 59)
-    assert nets.predictor.unscored == train_lib.UNSCORED[choice]
+    assert nets.predictor.unscored == features.NOVELTY_UNSCORED[choice]
 
 
 @pytest.mark.parametrize("agent,overrides", [
