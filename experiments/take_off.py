@@ -8,7 +8,10 @@ to 60 per chunk of 1,000 iterations before, 1,500 to 7,000 after; RESULTS.md).
 Prints one JSON line per run and seed: that iteration, the first training goal,
 the training goals, the goals of the last chunk, epsilon and the replay's mean
 stored return at the end, and the greedy selection success (last and best),
-all up to iteration `--until`. With `--since M`, the goals, kicks and
+all up to iteration `--until`, and the selection's collapses: the chunks, after
+the first whose selection reaches 0.5, whose selection falls below 0.1 (an
+exploiter that scored half its greedy episodes scoring almost none a chunk or
+more later; RESULTS.md). With `--since M`, the goals, kicks and
 selection are those of the chunks after iteration M (a branch's own, when M
 is its branch point); the take-off is looked for over the whole run.
 """
@@ -21,6 +24,15 @@ import json
 from hfojax.reproduce import read_metrics
 
 
+def collapses(iterations: list[int], selection: list[float], rise: float = 0.5,
+              fall: float = 0.1) -> tuple[int | None, list[int]]:
+    """The first iteration whose selection reaches `rise`, and the later ones below `fall`."""
+    first = next((i for i, s in zip(iterations, selection) if s >= rise), None)
+    if first is None:
+        return None, []
+    return first, [i for i, s in zip(iterations, selection) if i > first and s < fall]
+
+
 def take_off(run_dir: str, kicks: int, until: int | None = None, since: int = 0) -> list[dict]:
     out = []
     for seed, rows in sorted(read_metrics(run_dir).items()):
@@ -31,7 +43,9 @@ def take_off(run_dir: str, kicks: int, until: int | None = None, since: int = 0)
             upto = "" if until is None else f" up to iteration {until}"
             raise SystemExit(f"{run_dir}: no metrics rows after iteration {since}{upto}")
         first_goal = int(rows[-1]["first_goal_iteration"])
-        selection = [float(r["select_success"]) for r in rows if r["select_success"] != ""]
+        selected = [r for r in rows if r["select_success"] != ""]
+        selection = [float(r["select_success"]) for r in selected]
+        half, fell = collapses([int(r["iteration"]) for r in selected], selection)
         out.append({
             "run": run_dir, "seed": seed, "iterations": int(rows[-1]["iteration"]),
             "take_off_iteration": off, "first_goal_iteration": first_goal if first_goal >= 0
@@ -40,6 +54,7 @@ def take_off(run_dir: str, kicks: int, until: int | None = None, since: int = 0)
             "replay_mean_return": float(rows[-1]["replay_mean_return"]),
             "select_last": selection[-1] if selection else None,
             "select_best": max(selection) if selection else None,
+            "select_first_half_iteration": half, "select_collapses": fell,
             "kicks": [int(r["kicks"]) for r in rows]})
     return out
 

@@ -252,6 +252,9 @@ def main(argv=None) -> int:
     except (CliError, *REFUSALS) as exc:
         print(f"hfojax {args.command}: error: {exc}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:  # a second Ctrl-C, while the first one's checkpoint is written
+        print(f"hfojax {args.command}: interrupted", file=sys.stderr)
+        return 130
 
 
 if __name__ == "__main__":

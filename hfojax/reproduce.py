@@ -180,11 +180,19 @@ def train_in_workers(jobs: int, tasks: list[dict], clock: StudyClock, log=print)
                     raise RunError(f"training {agent} stopped with exit code {proc.returncode}")
                 free.append(group)
     except KeyboardInterrupt:
-        raise RunError("interrupted: the workers checkpoint their chunk and stop; run the "
+        raise RunError("interrupted: the workers checkpointed their last chunk; run the "
                        "same command again to resume") from None
     finally:
         for proc in running:  # an error or Ctrl-C: SIGTERM, so the others checkpoint and stop
             proc.terminate()
+        if running:
+            log("stopping: each running agent finishes its chunk and checkpoints")
+        # their lines until they exit: the chunk they finish can take minutes
+        while any(pump.is_alive() for _, _, pump in running.values()) or not lines.empty():
+            try:
+                log(clock.annotate(lines.get(timeout=0.5)))
+            except queue.Empty:
+                pass
         for proc in running:
             proc.wait()
 

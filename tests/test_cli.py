@@ -161,6 +161,7 @@ def test_take_off_reads_a_run(trained, capsys):
         chunks = [40 * (i + 1) for i, k in enumerate(line["kicks"]) if k >= 1]
         assert line["take_off_iteration"] == (chunks[0] if chunks else None)
         assert line["select_best"] >= line["select_last"] >= 0
+        assert line["select_collapses"] == [] or line["select_first_half_iteration"] is not None
     assert len(capsys.readouterr().out.strip().splitlines()) == 2
     # --since counts the later chunk alone; the take-off is still looked for from the start
     after = load_script("experiments/take_off.py").main([trained, "--kicks", "1", "--since", "40",
@@ -172,6 +173,15 @@ def test_take_off_reads_a_run(trained, capsys):
     # an empty window says which one, without an "up to" when --until is not given
     with pytest.raises(SystemExit, match=r"no metrics rows after iteration 100000$"):
         load_script("experiments/take_off.py").main([trained, "--since", "100000"])
+
+
+def test_take_off_finds_the_selections_collapses():
+    collapses = load_script("experiments/take_off.py").collapses
+    its = [1000, 2000, 3000, 4000, 5000, 6000]
+    # below 0.1 before the first 0.5 is not a collapse; after it, each such chunk is
+    assert collapses(its, [0.0, 0.6, 0.05, 0.9, 0.0, 0.5]) == (2000, [3000, 5000])
+    assert collapses(its, [0.0, 0.4, 0.05, 0.3, 0.0, 0.2]) == (None, [])
+    assert collapses(its, [0.5, 0.1, 0.2, 0.9, 0.95, 0.8]) == (1000, [])
 
 
 @pytest.mark.slow  # 4 tiny trainings (about 2 min on 2 cores); the resume test covers the mechanism

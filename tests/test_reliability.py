@@ -152,6 +152,40 @@ def test_sigkill_leaves_a_loadable_checkpoint(reference_run, tmp_path, capsys):
     assert rows == [r for r in read_rows(reference_run) if int(r["iteration"]) <= now]
 
 
+@pytest.mark.slow
+def test_sigint_to_reproduce_lets_its_workers_checkpoint(tmp_path):
+    """SIGINT to `reproduce --jobs 2` alone (a scheduler's signal; a terminal's Ctrl-C
+    reaches the workers too): the workers get SIGTERM, their lines come through while they
+    finish their chunk and checkpoint, and the study stops with a one-line error."""
+    out, log = tmp_path / "study", tmp_path / "stdout.txt"
+    endless = {**LONG, "train_iters": 1_000_000}  # both still training at the signal
+    with open(log, "w") as stdout_file:  # a file: a pipe nobody reads would fill and block
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "hfojax", "reproduce", "--out", str(out), "--jobs", "2",
+             "--agents", "ddpg", "ce", "--rounds", "1", "--episodes", "4", *sets(endless)],
+            stdout=stdout_file, stderr=subprocess.PIPE, text=True, env=ENV)
+        try:
+            wait_for(lambda: all(n_rows(out / a) >= 1 for a in ("ddpg", "ce")), 300, proc,
+                     "both agents' first chunk")
+            proc.send_signal(signal.SIGINT)
+            _, stderr = proc.communicate(timeout=300)
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+    stdout = log.read_text()
+    assert proc.returncode == 2 and "Traceback" not in stderr, stderr
+    assert stderr.strip().splitlines() == [
+        "hfojax reproduce: error: interrupted: the workers checkpointed their last chunk; "
+        "run the same command again to resume"]
+    assert "stopping: each running agent finishes its chunk and checkpoints" in stdout
+    for agent in ("ddpg", "ce"):
+        run_dir = out / agent
+        assert f"[{agent}] SIGTERM: finishing the current chunk, then checkpointing" in stdout
+        assert f"[{agent}] stopped at iteration {checkpoint_iteration(run_dir)}" in stdout
+        assert max(int(r["iteration"]) for r in read_rows(run_dir)) == \
+            checkpoint_iteration(run_dir) < endless["train_iters"]
+
+
 # --- numerical health ------------------------------------------------------------------
 
 NON_FINITE = re.compile(r"error: non-finite (\w+) at iteration (\d+) \(seed (\d+)\); stopped, "
