@@ -252,7 +252,7 @@ def main(argv=None) -> int:
     except (CliError, *REFUSALS) as exc:
         print(f"hfojax {args.command}: error: {exc}", file=sys.stderr)
         return 2
-    except KeyboardInterrupt:  # a second Ctrl-C, while the first one's checkpoint is written
+    except KeyboardInterrupt:  # outside training's own handler: evaluate, or a second Ctrl-C
         print(f"hfojax {args.command}: interrupted", file=sys.stderr)
         return 130
 

@@ -153,6 +153,14 @@ def train_in_workers(jobs: int, tasks: list[dict], clock: StudyClock, log=print)
     free = cpu_groups(jobs)
     pending, running, lines = list(tasks), {}, queue.Queue()
     code = "import sys; from hfojax.reproduce import train_worker; sys.exit(train_worker(sys.argv[1]))"
+
+    def relay(timeout: float = 0.5) -> None:
+        """Log the workers' next line, if one comes within `timeout` seconds."""
+        try:
+            log(clock.annotate(lines.get(timeout=timeout)))
+        except queue.Empty:
+            pass
+
     try:
         while pending or running:
             while pending and free:
@@ -166,10 +174,7 @@ def train_in_workers(jobs: int, tasks: list[dict], clock: StudyClock, log=print)
                 pump.start()
                 running[proc] = (task["agent"], group, pump)
                 clock.start(task["agent"])
-            try:
-                log(clock.annotate(lines.get(timeout=0.5)))
-            except queue.Empty:
-                pass
+            relay()
             for proc in [p for p in running if p.poll() is not None]:
                 agent, group, pump = running.pop(proc)
                 pump.join()
@@ -189,10 +194,7 @@ def train_in_workers(jobs: int, tasks: list[dict], clock: StudyClock, log=print)
             log("stopping: each running agent finishes its chunk and checkpoints")
         # their lines until they exit: the chunk they finish can take minutes
         while any(pump.is_alive() for _, _, pump in running.values()) or not lines.empty():
-            try:
-                log(clock.annotate(lines.get(timeout=0.5)))
-            except queue.Empty:
-                pass
+            relay()
         for proc in running:
             proc.wait()
 
