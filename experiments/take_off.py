@@ -7,8 +7,8 @@ chunk whose accepted kicks (`kicks` in metrics.csv) reach `--kicks` (about 10
 to 60 per chunk of 1,000 iterations before, 1,500 to 7,000 after; RESULTS.md).
 Prints one JSON line per run and seed: that iteration, the first training goal,
 the training goals, the goals of the last chunk, epsilon and the replay's mean
-stored return at the end, and the greedy selection success (last and best),
-all up to iteration `--until`, and the selection's collapses: the chunks, after
+stored return at the end, and the greedy selection success (last, best and
+mean), all up to iteration `--until`, and the selection's collapses: the chunks, after
 the first whose selection reaches 0.5, whose selection falls below 0.1 (an
 exploiter that scored half its greedy episodes scoring almost none a chunk or
 more later; RESULTS.md). With `--since M`, the goals, kicks and
@@ -54,6 +54,7 @@ def take_off(run_dir: str, kicks: int, until: int | None = None, since: int = 0)
             "replay_mean_return": float(rows[-1]["replay_mean_return"]),
             "select_last": selection[-1] if selection else None,
             "select_best": max(selection) if selection else None,
+            "select_mean": round(sum(selection) / len(selection), 4) if selection else None,
             "select_first_half_iteration": half, "select_collapses": fell,
             "kicks": [int(r["kicks"]) for r in rows]})
     return out

@@ -161,6 +161,7 @@ def test_take_off_reads_a_run(trained, capsys):
         chunks = [40 * (i + 1) for i, k in enumerate(line["kicks"]) if k >= 1]
         assert line["take_off_iteration"] == (chunks[0] if chunks else None)
         assert line["select_best"] >= line["select_last"] >= 0
+        assert line["select_best"] >= line["select_mean"] >= 0
         assert line["select_collapses"] == [] or line["select_first_half_iteration"] is not None
     assert len(capsys.readouterr().out.strip().splitlines()) == 2
     # --since counts the later chunk alone; the take-off is still looked for from the start
@@ -269,3 +270,18 @@ def test_best_model_of_a_run_without_selection_is_an_error(tmp_path, capsys):
     assert "keeps no best model (Config.select_episodes = 0)" in err
     assert len(err.splitlines()) == 1
 
+
+
+def test_replay_composition_reads_a_runs_checkpoint(trained, capsys):
+    script = load_script("experiments/replay_composition.py")
+    lines = script.main([trained, "--bands", "30", "60"])
+    assert [line["seed"] for line in lines] == [0, 1]
+    for line in lines:
+        assert 0 < line["stored"] and list(line["steps_before_goal"]) == ["0-29", "30-59", "60+"]
+        assert line["failures"] + sum(line["steps_before_goal"].values()) == pytest.approx(1, abs=1e-3)
+        assert (line["goal_mean_return"] is None) == (line["failures"] == 1)
+    assert len(capsys.readouterr().out.strip().splitlines()) == 2
+    with pytest.raises(SystemExit) as exit_info:
+        script.main([trained + "_missing"])
+    assert exit_info.value.code == 2
+    assert "no run directory" in capsys.readouterr().err
