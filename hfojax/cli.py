@@ -200,8 +200,11 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("train", help="train N seeds in one vmapped program, in chunks")
     config_args(p, defaults=False)
-    p.add_argument("--seeds", type=_positive, default=1)
-    p.add_argument("--seed", type=int, default=0, help="base random seed")
+    p.add_argument("--seeds", type=_positive, default=1, help="seeds trained at once, vmapped")
+    p.add_argument("--seed", type=int, default=0,
+                   help="base random seed: seed i of N trains from split(PRNGKey(SEED), N)[i], "
+                        "so --seeds 2 shares the first 2 keys of --seeds 5 (reproduce's rounds: "
+                        "--seed 0), and --seed 1 is not round 1")
     p.add_argument("--out", metavar="DIR")
     p.add_argument("--resume", metavar="DIR",
                    help="continue a run from its last checkpoint; with --set train_iters=N, "

@@ -715,3 +715,13 @@ def test_golden_command_line_on_a_non_golden_file(tmp_path):
         err = done.stderr.strip().splitlines()
         assert len(err) == 1 and str(target) in err[0], err
         assert done.stdout == ""
+
+
+def test_fewer_seeds_share_the_first_keys_of_more(tmp_path):
+    # `train --help`: seed i of N trains from split(PRNGKey(SEED), N)[i], so a 2-seed run
+    # repeats the keys of reproduce's first 2 rounds, and --seed 1 is another key.
+    config = make_config("quick", "ce", **TINY)
+    keys = {(n, s): np.asarray(Run(config, str(tmp_path), n, s).keys()) for n, s in
+            ((5, 0), (2, 0), (2, 1))}
+    np.testing.assert_array_equal(keys[2, 0], keys[5, 0][:2])
+    assert not np.array_equal(keys[2, 1][0], keys[5, 0][1])
