@@ -271,7 +271,6 @@ def test_best_model_of_a_run_without_selection_is_an_error(tmp_path, capsys):
     assert len(err.splitlines()) == 1
 
 
-
 def test_replay_composition_reads_a_runs_checkpoint(trained, capsys):
     script = load_script("experiments/replay_composition.py")
     lines = script.main([trained, "--bands", "30", "60"])
