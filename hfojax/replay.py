@@ -198,6 +198,28 @@ def _size(state):
     return state.size
 
 
+def as_fifo(state: RmrState) -> FifoState:
+    """The FIFO buffer an RMR buffer is while every memory it examined was forgotten.
+
+    Forgetting the memory examined is FIFO's overwrite of the oldest, so until RMR first
+    keeps one the two hold the same items in the same slots. That lasts at least until
+    the first memory with a return > 0 is examined (`first_examination`).
+    """
+    return FifoState(storage=state.storage, head=state.head, size=state.size)
+
+
+def first_examination(capacity: int, batch: int) -> int:
+    """Add calls of `batch` items each from the one that stores an item to the first that
+    can examine it: ``capacity // batch``.
+
+    An item stored in call i sits at stream position at least ``i * batch``; a full FIFO
+    ring forgets, in call x, the positions below ``(x + 1) * batch - capacity``, so
+    the item is examined in call ``x >= i + capacity // batch`` at the soonest, the
+    same whether the ring was full when the item came or filled after it.
+    """
+    return require_int("capacity", capacity, 1) // require_int("batch", batch, 1)
+
+
 def make_fifo(capacity: int) -> FifoBuffer:
     """A FIFO ring buffer of ``capacity`` items; ``add`` ignores its key."""
     capacity = require_int("capacity", capacity, 1)

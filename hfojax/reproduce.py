@@ -26,7 +26,9 @@ import numpy as np
 
 from hfojax.config import make_config
 from hfojax.errors import REFUSALS, RunError, require_int
-from hfojax.runner import (CHECKPOINT, METRICS, Run, evaluate_run, fmt_time, parse_time,
+from hfojax.params import REWARD_BINARY
+from hfojax.runner import (CHECKPOINT, CONFIG, FIFO_PREFIX, METRICS, Run, config_diff,
+                           evaluate_run, fmt_time, parse_time, read_fifo_prefix,
                            read_metrics_rows, run_platforms)
 
 # Table 1 of the paper: success rate of the 5 rounds, 1000 test episodes each.
@@ -65,10 +67,13 @@ def _series(rows_by_seed, column):
 
 
 def train_agent(preset: str, agent: str, overrides: dict, run_dir: str, rounds: int,
-                devices=1, cpus=None, log=print) -> int:
+                devices=1, cpus=None, keep_fifo_prefix=False, fifo_prefix_of=None,
+                log=print) -> int:
     """Train (or resume) one agent's `rounds` seeds into `run_dir`; an exit code.
 
     `cpus`: pin this process to those CPU numbers first (a `jobs` worker).
+    `keep_fifo_prefix`: CE + RMR keeps its FIFO prefix (`Run`); `fifo_prefix_of`: CE's
+    fresh run starts at the one kept in that run directory, if there is one.
     """
     if cpus is not None:
         os.sched_setaffinity(0, cpus)
@@ -76,9 +81,27 @@ def train_agent(preset: str, agent: str, overrides: dict, run_dir: str, rounds: 
     log(f"== {LABELS[agent]}: {rounds} rounds, {config.train_iters} iterations x "
         f"{config.n_envs} episodes in parallel, 1 update per "
         f"{1 / config.update_to_data:.0f} transitions")
-    run = Run(config, run_dir, rounds, seed=0, devices=devices)
-    return run.train(resume=os.path.exists(os.path.join(run_dir, CHECKPOINT)),
-                     log=log)
+    fresh = not any(os.path.exists(os.path.join(run_dir, f)) for f in (CONFIG, CHECKPOINT))
+    if fifo_prefix_of and fresh and os.path.exists(os.path.join(fifo_prefix_of, FIFO_PREFIX)):
+        run = Run.from_fifo_prefix(fifo_prefix_of, config, run_dir, devices)
+        log(f"   starts at iteration {run.load()[1]} of {fifo_prefix_of}: up to there "
+            f"{LABELS[agent]} and {LABELS['ce-rmr']} are one computation (RMR has kept no "
+            f"memory yet)")
+    else:
+        run = Run(config, run_dir, rounds, seed=0, devices=devices,
+                  keep_fifo_prefix=keep_fifo_prefix)
+    return run.train(resume=os.path.exists(os.path.join(run_dir, CHECKPOINT)), log=log)
+
+
+def share_fifo_prefix(configs: dict) -> bool:
+    """Whether CE can start at CE + RMR's FIFO prefix (`Run.from_fifo_prefix`): both are in
+    the study, with the binary reward, and their configs differ in RMR alone."""
+    if not {"ce", "ce-rmr"} <= set(configs):
+        return False
+    rmr, ce = configs["ce-rmr"], configs["ce"]
+    if not rmr.rmr or ce.rmr or rmr.reward_kind != REWARD_BINARY:
+        return False
+    return {d.split(":")[0] for d in config_diff(rmr, ce)} <= {"agent", "rmr"}
 
 
 class StudyClock:
@@ -86,12 +109,13 @@ class StudyClock:
 
     Running agents end at their own ETAs; waiting ones then take the freed workers in
     turn, each for its `costs` (iterations, times COST_WITHOUT_CE without CE) at the
-    running agents' seconds per unit of cost still to go. Shown once every running
-    agent has reported.
+    running agents' seconds per unit of cost still to go, less the share `head_start`
+    says is done before it starts (CE's FIFO prefix). Shown once every running agent has
+    reported.
     """
 
-    def __init__(self, costs: dict[str, float], workers: int):
-        self.costs, self.workers = costs, workers
+    def __init__(self, costs: dict[str, float], workers: int, head_start=lambda agent: 0.0):
+        self.costs, self.workers, self.head_start = costs, workers, head_start
         self.waiting, self.left = list(costs), {}  # left: running agent -> (s, cost) to go
 
     def start(self, agent: str) -> None:
@@ -114,7 +138,8 @@ class StudyClock:
         ends = [s for s, _ in self.left.values()] + [0.0] * (self.workers - len(self.left))
         heapq.heapify(ends)
         for agent in self.waiting:
-            heapq.heappush(ends, heapq.heappop(ends) + self.costs[agent] * per_cost)
+            cost = self.costs[agent] * (1.0 - self.head_start(agent))
+            heapq.heappush(ends, heapq.heappop(ends) + cost * per_cost)
         return f"{line}  (all training: ETA {fmt_time(max(ends))})"
 
 
@@ -141,10 +166,12 @@ def cpu_groups(jobs: int) -> list[list[int]]:
     return [cpus[k::jobs] for k in range(min(jobs, len(cpus)))]
 
 
-def train_in_workers(jobs: int, tasks: list[dict], clock: StudyClock, log=print) -> None:
+def train_in_workers(jobs: int, tasks: list[dict], clock: StudyClock, log=print,
+                     ready=lambda task, active: True) -> None:
     """Run `train_agent(**task)` for every task in its own process, `jobs` at a
     time, each pinned to its own share of this process's CPUs; their progress
-    lines are logged with the agent's name in front.
+    lines are logged with the agent's name in front. A free worker takes the first
+    pending task that is `ready(task, active)` (`active`: the agents pending or running).
 
     Small networks use only part of XLA's CPU thread pool, so on 2 cores two
     one-core processes train two agents faster than one process trains them in
@@ -163,8 +190,9 @@ def train_in_workers(jobs: int, tasks: list[dict], clock: StudyClock, log=print)
 
     try:
         while pending or running:
-            while pending and free:
-                task, group = pending.pop(0), free.pop(0)
+            while free and (now := [t for t in pending if ready(t, _active(pending, running))]):
+                task, group = now[0], free.pop(0)
+                pending.remove(task)
                 proc = subprocess.Popen([sys.executable, "-c", code,
                                          json.dumps({**task, "cpus": group})],
                                         stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
@@ -199,6 +227,16 @@ def train_in_workers(jobs: int, tasks: list[dict], clock: StudyClock, log=print)
             proc.wait()
 
 
+def _active(pending: list[dict], running: dict) -> set[str]:
+    return {t["agent"] for t in pending} | {agent for agent, _, _ in running.values()}
+
+
+def _fifo_prefix_ready(task: dict, active: set[str]) -> bool:
+    """CE waits for CE + RMR's FIFO prefix to be final, or for CE + RMR to end."""
+    source = task.get("fifo_prefix_of")
+    return not source or "ce-rmr" not in active or read_fifo_prefix(source)["final"]
+
+
 def _check_finished(metrics: dict[int, list[dict]], agent: str, train_iters: int) -> None:
     done = max((int(r["iteration"]) for rows in metrics.values() for r in rows), default=0)
     if done < train_iters:
@@ -218,24 +256,36 @@ def reproduce(preset: str, out: str, rounds: int = 5, episodes: int = 1000,
     configs = {a: make_config(preset, a, **overrides) for a in agents}
     tasks = [dict(preset=preset, agent=a, overrides=overrides, run_dir=os.path.join(out, a),
                   rounds=rounds, devices=devices) for a in agents]
+    by_agent = {t["agent"]: t for t in tasks}
+    if share_fifo_prefix(configs):  # CE starts where CE + RMR's replay stops being FIFO's
+        by_agent["ce-rmr"]["keep_fifo_prefix"] = True
+        by_agent["ce"]["fifo_prefix_of"] = by_agent["ce-rmr"]["run_dir"]
     start = time.perf_counter()
-    # In workers, the costliest agents first, so that the others fill the workers after.
-    order = sorted(tasks, key=lambda t: not configs[t["agent"]].curiosity) if jobs > 1 else tasks
+    # The costliest agents first, so that the others fill the workers after; CE, which may
+    # start at CE + RMR's FIFO prefix, after CE + RMR (in workers: once its prefix is final).
+    order = sorted(tasks, key=lambda t: (not configs[t["agent"]].curiosity,
+                                         "fifo_prefix_of" in t))
+
+    def head_start(agent):  # the share of CE's iterations in CE + RMR's FIFO prefix so far
+        source = by_agent[agent].get("fifo_prefix_of")
+        return read_fifo_prefix(source)["iteration"] / configs[agent].train_iters if source else 0.0
+
     clock = StudyClock({t["agent"]: configs[t["agent"]].train_iters
                         * (1.0 if configs[t["agent"]].curiosity else COST_WITHOUT_CE)
-                        for t in order}, len(cpu_groups(jobs)))
+                        for t in order}, len(cpu_groups(jobs)), head_start)
     if jobs > 1:
-        train_in_workers(jobs, order, clock, log)
+        train_in_workers(jobs, order, clock, log, ready=_fifo_prefix_ready)
+    else:
+        for task in order:
+            clock.start(task["agent"])
+            code = train_agent(**task, log=lambda line: log(clock.annotate(line)))
+            clock.finish(task["agent"])
+            if code != 0:
+                raise RunError(f"training {task['agent']} stopped with exit code {code}")
     results = {}
     for task in tasks:
         agent, run_dir = task["agent"], task["run_dir"]
         config = configs[agent]
-        if jobs <= 1:
-            clock.start(agent)
-            code = train_agent(**task, log=lambda line: log(clock.annotate(line)))
-            clock.finish(agent)
-            if code != 0:
-                raise RunError(f"training {agent} stopped with exit code {code}")
         metrics = read_metrics(run_dir)
         _check_finished(metrics, agent, config.train_iters)
         evaluation = evaluate_run(run_dir, episodes)
@@ -248,6 +298,7 @@ def reproduce(preset: str, out: str, rounds: int = 5, episodes: int = 1000,
             "train_env_steps": config.train_iters * config.n_envs,
             "train_wall_s": _train_wall_s(metrics),
             "train_platforms": run_platforms(run_dir),
+            "fifo_prefix_iterations": _fifo_prefix_iterations(task),
         }
         if config.select_episodes:
             best = evaluate_run(run_dir, episodes, model="best")
@@ -269,6 +320,14 @@ def reproduce(preset: str, out: str, rounds: int = 5, episodes: int = 1000,
     figures(out, agents)
     log(f"wrote {out}/table1.md, table1.json and figures in {wall / 60:.1f} min")
     return summary
+
+
+def _fifo_prefix_iterations(task: dict) -> int:
+    """The iterations CE took from CE + RMR's FIFO prefix (0: it trained alone)."""
+    if not task.get("fifo_prefix_of"):
+        return 0
+    with open(os.path.join(task["run_dir"], CONFIG)) as f:
+        return json.load(f).get("branched_from", {}).get("iteration", 0)
 
 
 def _train_wall_s(metrics: dict[int, list[dict]]) -> float:
@@ -311,6 +370,11 @@ def table_markdown(summary: dict) -> str:
                         for p in r["train_platforms"]})
     lines += ["", f"Trained on: {'; '.join(platforms)} (the CPU kind and JAX's version move "
               "the numbers: runner.platform)."]
+    for r in summary["agents"].values():
+        if r.get("fifo_prefix_iterations"):
+            lines += ["", f"{r['label']} started at iteration {r['fifo_prefix_iterations']} "
+                      f"of {LABELS['ce-rmr']}'s run: up to there the two are one computation "
+                      "(RMR had kept no memory), and its training time includes theirs."]
     if kept:
         lines += ["", "last: the exploiter at the end of training (the paper's text). best kept: "
                   "the one that scored most in the selection episodes after each chunk (the "

@@ -14,7 +14,12 @@ A run directory holds
   best.msgpack  with `select_episodes` > 0: each seed's best exploiter actor so far,
                 its selection success and iteration, written (atomically) after
                 every chunk's selection episodes, before that chunk's checkpoint,
-  evaluation.json      written by `evaluate` (evaluation_best.json: `--model best`).
+  evaluation.json      written by `evaluate` (evaluation_best.json: `--model best`),
+  fifo_prefix.msgpack  with `keep_fifo_prefix` (an RMR run with the binary reward): the
+                checkpoint of the last chunk at which its replay was still FIFO's, hard-
+                linked, with fifo_prefix_best.msgpack and fifo_prefix.json (its iteration,
+                and `final` once no later chunk can be); a CE run starts there
+                (`Run.from_fifo_prefix`), as the two are one computation up to it.
 A run stopped at any moment leaves the last complete checkpoint; on resume the
 metrics rows after it are dropped, so the run continues to the same numbers as
 an uninterrupted one (the chunk function is deterministic given its state).
@@ -31,6 +36,7 @@ import dataclasses
 import fcntl
 import io
 import json
+import math
 import os
 import platform as pyplatform
 import re
@@ -43,15 +49,18 @@ import jax.numpy as jnp
 import numpy as np
 from flax import serialization
 
-from hfojax import __version__, serialize, sharding
+from hfojax import __version__, replay, serialize, sharding
 from hfojax.config import Config, from_dict
 from hfojax.errors import RunError, require_int
+from hfojax.params import REWARD_BINARY
 from hfojax.referee import GOAL
 from hfojax.train import Trainer, evaluate_seeds, seeds_rollout
 
 CONFIG, METRICS, CHECKPOINT, BEST = (
     "config.json", "metrics.csv", "checkpoint.msgpack", "best.msgpack")
 EVALUATION = {"last": "evaluation.json", "best": "evaluation_best.json"}
+FIFO_PREFIX, FIFO_PREFIX_BEST, FIFO_PREFIX_META = (
+    "fifo_prefix.msgpack", "fifo_prefix_best.msgpack", "fifo_prefix.json")
 FORMAT_VERSION = 1
 KEPT_META = ("branched_from", "platform", "platform_changes")  # kept when config.json is rewritten
 
@@ -175,8 +184,13 @@ def config_diff(a: Config, b: Config, ignore=frozenset()) -> list[str]:
 class Run:
     """Chunked training of `seeds` independent seeds of one config, in one vmapped program."""
 
-    def __init__(self, config: Config, run_dir: str, seeds: int, seed: int = 0, devices=1):
+    def __init__(self, config: Config, run_dir: str, seeds: int, seed: int = 0, devices=1,
+                 keep_fifo_prefix: bool = False):
         self.config, self.run_dir = config, run_dir
+        if keep_fifo_prefix and not (config.rmr and config.reward_kind == REWARD_BINARY):
+            raise RunError("keep_fifo_prefix: only an RMR run with the binary reward has a "
+                           "FIFO prefix (its memories return 0 until the first goal)")
+        self.keep_fifo_prefix = keep_fifo_prefix
         self.seeds, self.seed = require_int("seeds", seeds, 1), require_int("seed", seed, 0)
         self.mesh = sharding.make_mesh(devices) if str(devices) != "1" else None
         self.trainer = Trainer(config)
@@ -258,8 +272,7 @@ class Run:
         to the numbers of the source run."""
         source = cls.open(source_dir)
         run = cls(config, run_dir, source.seeds, source.seed, devices)
-        if any(os.path.exists(os.path.join(run_dir, f)) for f in (CONFIG, METRICS, CHECKPOINT)):
-            raise RunError(f"{run_dir} already holds a run; branch into another directory")
+        _require_no_run(run_dir)
         changes = config_diff(source.config, config)
         if _layout(source.state_shapes()) != _layout(run.state_shapes()):
             raise RunError(f"branch of {source_dir}: {'; '.join(changes)} changes the training "
@@ -273,12 +286,59 @@ class Run:
             [BEST] if config.select_episodes and source.config.select_episodes else [])
         for name in kept:
             if os.path.exists(os.path.join(source_dir, name)):
-                with open(os.path.join(source_dir, name), "rb") as f:
-                    atomic_write(os.path.join(run_dir, name), iter(lambda: f.read(1 << 24), b""))
-        run.truncate_metrics(it)
-        run.write_config({"branched_from": {"run": source_dir, "iteration": it,
-                                            "changes": changes}})
+                _copy(os.path.join(source_dir, name), os.path.join(run_dir, name))
+        run._branched(source_dir, it, changes)
         return run
+
+    @classmethod
+    def from_fifo_prefix(cls, source_dir: str, config: Config, run_dir: str,
+                         devices=1) -> Run:
+        """CE's run directory `run_dir`, started at the FIFO prefix that the CE + RMR run
+        in `source_dir` kept (`keep_fifo_prefix`): its state (the RMR replay read as the
+        FIFO one, `replay.as_fifo`), best model and metrics rows. `config` is the source's
+        without RMR. Up to the prefix the two runs are one computation (the same keys,
+        and RMR has kept no memory), so CE goes on from there to the numbers it would have
+        reached alone. Train it with `train(resume=True)`."""
+        source = cls.open(source_dir)
+        changes = config_diff(source.config, config)
+        if config.rmr or {d.split(":")[0] for d in changes} - {"agent", "rmr"}:
+            raise RunError(f"from_fifo_prefix of {source_dir}: the config must be the "
+                           f"source's without RMR, not ({'; '.join(changes)})")
+        if not os.path.exists(os.path.join(source_dir, FIFO_PREFIX)):
+            raise RunError(f"{source_dir} has no {FIFO_PREFIX} (train it with keep_fifo_prefix)")
+        run = cls(config, run_dir, source.seeds, source.seed, devices)
+        _require_no_run(run_dir)
+        state, it, first_goal = source.load(FIFO_PREFIX)
+        os.makedirs(run_dir, exist_ok=True)
+        run.save(state.replace(replay=replay.as_fifo(state.replay)), it, first_goal)
+        if config.select_episodes and os.path.exists(os.path.join(source_dir, FIFO_PREFIX_BEST)):
+            _copy(os.path.join(source_dir, FIFO_PREFIX_BEST), os.path.join(run_dir, BEST))
+        _copy(os.path.join(source_dir, METRICS), os.path.join(run_dir, METRICS))
+        run._branched(source_dir, it, changes + ["the FIFO prefix of RMR"])
+        return run
+
+    def _branched(self, source_dir: str, iteration: int, changes: list[str]) -> None:
+        """A branch's metrics rows up to `iteration`, then its config.json with its origin."""
+        self.truncate_metrics(iteration)
+        self.write_config({"branched_from": {"run": source_dir, "iteration": iteration,
+                                             "changes": changes}})
+
+    def _keep_fifo_prefix(self, iteration: int, first_goal) -> None:
+        """After a chunk's checkpoint: while the replay is still FIFO's (`fifo_prefix_limit`),
+        hard-link the checkpoint (and best, first: it may be a chunk ahead, as in resume)
+        as the FIFO prefix; `final` once no later chunk's end can be within the limit."""
+        prefix, c = read_fifo_prefix(self.run_dir), self.config
+        if prefix["final"]:
+            return
+        limit = fifo_prefix_limit(c, first_goal)
+        if iteration <= limit:
+            for name, link in ((BEST, FIFO_PREFIX_BEST), (CHECKPOINT, FIFO_PREFIX)):
+                if os.path.exists(os.path.join(self.run_dir, name)):
+                    _link(os.path.join(self.run_dir, name), os.path.join(self.run_dir, link))
+            prefix["iteration"] = iteration
+        prefix["final"] = (iteration >= c.train_iters
+                           or min(iteration + c.chunk_iters, c.train_iters) > limit)
+        atomic_write(os.path.join(self.run_dir, FIFO_PREFIX_META), json.dumps(prefix).encode())
 
     def _policy_params(self, state):
         """Every seed's greedy exploiter (`Trainer.policy_params`), leading seed axis."""
@@ -360,11 +420,12 @@ class Run:
             {"state": state, "iteration": np.int64(iteration),
              "first_goal": np.asarray(first_goal, np.int64)}))
 
-    def load(self):
-        """(state, iteration, first_goal) of the last checkpoint; RunError if corrupt."""
-        path = os.path.join(self.run_dir, CHECKPOINT)
+    def load(self, name: str = CHECKPOINT):
+        """(state, iteration, first_goal) of the last checkpoint (or of the checkpoint file
+        `name`); RunError if corrupt."""
+        path = os.path.join(self.run_dir, name)
         if not os.path.exists(path):
-            raise RunError(f"{self.run_dir!r} has no checkpoint yet ({CHECKPOINT})")
+            raise RunError(f"{self.run_dir!r} has no checkpoint yet ({name})")
         target = {"state": _zeros(self.state_shapes()), "iteration": np.int64(0),
                   "first_goal": np.zeros(self.seeds, np.int64)}
         restored = self._restore(path, target, _upgrade_checkpoint)
@@ -479,6 +540,8 @@ class Run:
                 if best is not None:
                     self.save_best(best)
                 self.save(state, it, first_goal)
+                if self.keep_fifo_prefix:
+                    self._keep_fifo_prefix(it, first_goal)
                 log(_progress(c, rows, it, it0, time.perf_counter() - t0, total_episodes, done))
                 if max_chunks is not None and chunks >= max_chunks:
                     break
@@ -488,6 +551,50 @@ class Run:
         if stop["signal"] is not None:
             log(f"stopped at iteration {it}; resume with: hfojax train --resume {self.run_dir}")
         return 0
+
+
+def fifo_prefix_limit(config: Config, first_goal) -> float:
+    """The last iteration count at which an RMR run with the binary reward still holds
+    the FIFO replay (inf before any goal). Every memory before the first goal returns 0
+    and is forgotten when examined, as FIFO forgets; a goal at iteration g (the earliest
+    of the seeds') is staged, so its memories reach the replay from iteration g + 1 on and
+    are examined `replay.first_examination` iterations later at the soonest, after
+    iteration g + capacity // n_envs; the limit stops there, one iteration short."""
+    goals = np.asarray(first_goal)
+    goals = goals[goals >= 0]
+    if not goals.size:
+        return math.inf
+    return int(goals.min()) + replay.first_examination(config.replay_capacity, config.n_envs)
+
+
+def read_fifo_prefix(run_dir: str) -> dict:
+    """fifo_prefix.json: the prefix's iteration and whether it is final (none yet: 0)."""
+    path = os.path.join(run_dir, FIFO_PREFIX_META)
+    if not os.path.exists(path):
+        return {"iteration": 0, "final": False}
+    with open(path) as f:
+        return json.load(f)
+
+
+def _require_no_run(run_dir: str) -> None:
+    if any(os.path.exists(os.path.join(run_dir, f)) for f in (CONFIG, METRICS, CHECKPOINT)):
+        raise RunError(f"{run_dir} already holds a run; branch into another directory")
+
+
+def _copy(source: str, target: str) -> None:
+    """`source`'s bytes into `target`, written atomically (`atomic_write`)."""
+    with open(source, "rb") as f:
+        atomic_write(target, iter(lambda: f.read(1 << 24), b""))
+
+
+def _link(source: str, target: str) -> None:
+    """`target` becomes a hard link of `source` (atomically: a temp link, then rename); the
+    checkpoint is replaced by rename, so the link keeps this chunk's file."""
+    tmp = f"{target}.tmp"
+    if os.path.exists(tmp):
+        os.remove(tmp)
+    os.link(source, tmp)
+    os.replace(tmp, target)
 
 
 def read_metrics_rows(path: str) -> list[dict]:

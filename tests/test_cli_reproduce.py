@@ -37,6 +37,11 @@ def test_reproduce_one_round(reproduced):
     # where each agent trained: the CPU kind and JAX's version move the numbers
     assert table["agents"]["ce-rmr"]["train_platforms"] == [runner.platform()]
     assert f"Trained on: {runner.platform()} (" in Path(out, "table1.md").read_text()
+    # no goal, so CE + RMR's replay stayed FIFO's: CE started at its end (tests/test_fifo_prefix.py)
+    assert [table["agents"][a]["fifo_prefix_iterations"] for a in ("ce", "ce-rmr")] == [40, 0]
+    assert table["agents"]["ce"]["success_rate"] == table["agents"]["ce-rmr"]["success_rate"]
+    assert ("DDPG + CE started at iteration 40 of DDPG + CE + RMR's run"
+            in Path(out, "table1.md").read_text())
     for name in ("table1.md", "fig4_reward.png", "fig5_curiosity.png", "success_rate.png"):
         assert os.path.getsize(os.path.join(out, name)) > 0
 
@@ -44,11 +49,12 @@ def test_reproduce_one_round(reproduced):
 def test_reproduce_in_worker_processes_gives_the_same_numbers(reproduced, tmp_path, capsys):
     out = str(tmp_path / "jobs")
     assert cli.main(["reproduce", "--out", out, "--jobs", "2", "--agents", "ddpg", "ce",
-                     *REPRODUCE_TINY]) == 0
+                     "ce-rmr", *REPRODUCE_TINY]) == 0
     out_text = capsys.readouterr().out
     assert "[ce] " in out_text  # the workers' progress lines, named
     assert "(all training: ETA " in out_text
-    for agent in ("ddpg", "ce"):
+    assert "[ce]    starts at iteration 40 of " in out_text  # once CE + RMR's prefix was final
+    for agent in ("ddpg", "ce", "ce-rmr"):
         assert (metrics_without_wall_time(os.path.join(out, agent))
                 == metrics_without_wall_time(os.path.join(reproduced, agent)))
     jobs_table = json.loads(Path(out, "table1.json").read_text())["agents"]
@@ -102,6 +108,14 @@ def test_study_clock_adds_the_waiting_agents_to_the_running_ones_eta():
     assert clock.annotate(line("ddpg", 10, 100, "0m30s")).endswith("(all training: ETA 1h00m)")
     assert StudyClock({"ce": 1}, 1).annotate(line("ce", 0, 1, "1m00s")) == \
         line("ce", 0, 1, "1m00s")  # one agent: its own ETA says it all
+    # CE waits with 60 of its 100 units done in CE + RMR's FIFO prefix: 40 units, 48 min
+    clock = StudyClock({"ce": 100, "ce-rmr": 100, "ddpg": 100}, workers=2,
+                       head_start=lambda agent: 0.6 if agent == "ce" else 0.0)
+    clock.start("ce-rmr")
+    clock.start("ddpg")
+    assert clock.annotate(line("ddpg", 50, 100, "1h00m")) == line("ddpg", 50, 100, "1h00m")
+    # 100 units to go (50 + 50) in 2 h: ce's 40 take 48 min once a worker frees at 1 h
+    assert clock.annotate(line("ce-rmr", 50, 100, "1h00m")).endswith("(all training: ETA 1h48m)")
 
 
 def test_fmt_time_and_parse_time_round_trip():

@@ -221,6 +221,25 @@ def test_rmr_with_zero_returns_is_fifo():
     assert int(s_rmr.n_fallbacks) == 0
 
 
+@pytest.mark.parametrize("t", [2, 10])  # the ring not yet full (it fills in call 6), full
+def test_rmr_is_fifo_until_a_returning_memory_can_be_examined(t):
+    cap, n = 50, 8
+    rmr, fifo = replay.make_rmr(cap, alpha=1.0), replay.make_fifo(cap)
+    s_rmr, s_fifo = rmr.init(EXAMPLE), fifo.init(EXAMPLE)
+    first = replay.first_examination(cap, n)
+    assert first == 6
+    for call in range(t + first + 1):
+        rets = np.zeros(n)
+        rets[0] = 30.0 if call == t else 0.0  # f = exp(-30): kept when examined
+        items = batch(np.arange(call * n, (call + 1) * n), rets)
+        s_rmr = rmr.add(s_rmr, items, jax.random.key(call))
+        s_fifo = fifo.add(s_fifo, items)
+        as_fifo = replay.as_fifo(s_rmr)
+        same = jax.tree.map(lambda a, b: bool(jnp.array_equal(a, b)), as_fifo, s_fifo)
+        # the same state up to call t + first - 1; in call t + first the memory is kept
+        assert all(jax.tree.leaves(same)) == (call < t + first), call
+
+
 def test_rmr_fallback_fires_and_is_counted():
     cap, n, passes = 32, 8, 4
     buf = replay.make_rmr(cap, alpha=1.0, window=16, max_passes=passes)
