@@ -5,7 +5,9 @@ DDPG with the hand-crafted reward is trained for `rounds` rounds (independent
 seeds, one vmapped program per agent), then each round's exploiter plays
 `episodes` greedy test episodes; with `select_episodes` > 0 (the `quick`
 preset) the best exploiter that selection kept plays the same test episodes
-too (the reference code's protocol). Writes, under the output directory, one run
+too (the reference code's protocol). DDPG + CE starts at DDPG + CE + RMR's FIFO prefix
+where the two differ in RMR alone (`share_fifo_prefix`, `Run.from_fifo_prefix`): they are
+one computation until RMR first keeps a memory. Writes, under the output directory, one run
 directory per agent, `table1.md`, `table1.json`, and the figures
 `fig4_reward.png`, `fig5_curiosity.png` and `success_rate.png`.
 """
@@ -84,7 +86,7 @@ def train_agent(preset: str, agent: str, overrides: dict, run_dir: str, rounds: 
     fresh = not any(os.path.exists(os.path.join(run_dir, f)) for f in (CONFIG, CHECKPOINT))
     if fifo_prefix_of and fresh and os.path.exists(os.path.join(fifo_prefix_of, FIFO_PREFIX)):
         run = Run.from_fifo_prefix(fifo_prefix_of, config, run_dir, devices)
-        log(f"   starts at iteration {run.load()[1]} of {fifo_prefix_of}: up to there "
+        log(f"   starts at iteration {_branched_at(run_dir)} of {fifo_prefix_of}: up to there "
             f"{LABELS[agent]} and {LABELS['ce-rmr']} are one computation (RMR has kept no "
             f"memory yet)")
     else:
@@ -324,9 +326,12 @@ def reproduce(preset: str, out: str, rounds: int = 5, episodes: int = 1000,
 
 def _fifo_prefix_iterations(task: dict) -> int:
     """The iterations CE took from CE + RMR's FIFO prefix (0: it trained alone)."""
-    if not task.get("fifo_prefix_of"):
-        return 0
-    with open(os.path.join(task["run_dir"], CONFIG)) as f:
+    return _branched_at(task["run_dir"]) if task.get("fifo_prefix_of") else 0
+
+
+def _branched_at(run_dir: str) -> int:
+    """The iteration a branched run started at (config.json's `branched_from`), else 0."""
+    with open(os.path.join(run_dir, CONFIG)) as f:
         return json.load(f).get("branched_from", {}).get("iteration", 0)
 
 
