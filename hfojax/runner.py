@@ -134,9 +134,12 @@ def run_platforms(run_dir: str) -> list:
 
 
 def _platforms(meta: dict) -> list:
-    """The platform a run started on (None for a run older than the record), then each
-    one a resume moved it to."""
-    return [meta.get("platform")] + [c["platform"] for c in meta.get("platform_changes", [])]
+    """A branch's source's platforms up to the branch, the platform the run started on
+    (None for a run older than the record), then each one a resume moved it to; a
+    platform that follows itself is given once."""
+    platforms = (meta.get("branched_from", {}).get("platforms", []) + [meta.get("platform")]
+                 + [c["platform"] for c in meta.get("platform_changes", [])])
+    return [p for i, p in enumerate(platforms) if i == 0 or p != platforms[i - 1]]
 
 
 def _require_dir(run_dir: str) -> None:
@@ -318,10 +321,12 @@ class Run:
         return run
 
     def _branched(self, source_dir: str, iteration: int, changes: list[str]) -> None:
-        """A branch's metrics rows up to `iteration`, then its config.json with its origin."""
+        """A branch's metrics rows up to `iteration`, then its config.json with its origin
+        (and where the source was trained: `run_platforms`)."""
         self.truncate_metrics(iteration)
         self.write_config({"branched_from": {"run": source_dir, "iteration": iteration,
-                                             "changes": changes}})
+                                             "changes": changes,
+                                             "platforms": run_platforms(source_dir)}})
 
     def _keep_fifo_prefix(self, iteration: int, first_goal) -> None:
         """After a chunk's checkpoint: while the replay is still FIFO's (`fifo_prefix_limit`),

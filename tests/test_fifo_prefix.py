@@ -13,8 +13,8 @@ from hfojax import reproduce
 from hfojax.config import make_config
 from hfojax.errors import RunError
 from hfojax.params import REWARD_HAND_CRAFTED
-from hfojax.runner import (CHECKPOINT, FIFO_PREFIX, Run, atomic_write, fifo_prefix_limit,
-                           read_fifo_prefix)
+from hfojax.runner import (CHECKPOINT, FIFO_PREFIX, Run, _platforms, atomic_write,
+                           fifo_prefix_limit, platform, read_fifo_prefix, run_platforms)
 from tiny_runs import TINY, metrics_without_wall_time
 
 TINY_80 = {**TINY, "hidden": (16,), "predictor_hidden": (16,), "train_iters": 80}
@@ -38,6 +38,7 @@ def test_ce_from_the_fifo_prefix_of_ce_rmr_goes_on_as_ce_alone(tmp_path):
     run = Run.from_fifo_prefix(rmr, config("ce"), ce)
     assert run.train(resume=True) == 0
     assert metrics_without_wall_time(ce) == metrics_without_wall_time(alone)
+    assert run_platforms(ce) == [platform()]  # the prefix's platform, then its own: the same
     a, b = state_leaves(alone), state_leaves(ce)
     assert a.keys() == b.keys()
     assert all(np.array_equal(a[k], b[k]) for k in a)
@@ -96,3 +97,10 @@ def test_reproduce_shares_the_prefix_only_where_ce_differs_from_ce_rmr_in_rmr_al
     assert not reproduce._fifo_prefix_ready(task, {"ce", "ce-rmr"})  # CE + RMR still to go
     assert reproduce._fifo_prefix_ready(task, {"ce"})  # CE + RMR ended
     assert reproduce._fifo_prefix_ready({"agent": "ddpg"}, {"ddpg", "ce-rmr"})
+
+
+def test_a_branch_was_trained_where_its_source_was_up_to_the_branch():
+    meta = {"branched_from": {"platforms": ["A", "B"]}, "platform": "B",
+            "platform_changes": [{"iteration": 9, "platform": "C"}]}
+    assert _platforms(meta) == ["A", "B", "C"]
+    assert _platforms({"platform": None}) == [None]  # older than the record
