@@ -28,9 +28,8 @@ import numpy as np
 
 from hfojax.config import make_config
 from hfojax.errors import REFUSALS, RunError, require_int
-from hfojax.params import REWARD_BINARY
-from hfojax.runner import (CHECKPOINT, CONFIG, FIFO_PREFIX, METRICS, Run, config_diff,
-                           evaluate_run, fmt_time, parse_time, read_fifo_prefix,
+from hfojax.runner import (CHECKPOINT, FIFO_PREFIX, METRICS, Run, branched_at, evaluate_run,
+                           fifo_prefix_pair, fmt_time, holds_run, parse_time, read_fifo_prefix,
                            read_metrics_rows, run_platforms)
 
 # Table 1 of the paper: success rate of the 5 rounds, 1000 test episodes each.
@@ -83,10 +82,10 @@ def train_agent(preset: str, agent: str, overrides: dict, run_dir: str, rounds: 
     log(f"== {LABELS[agent]}: {rounds} rounds, {config.train_iters} iterations x "
         f"{config.n_envs} episodes in parallel, 1 update per "
         f"{1 / config.update_to_data:.0f} transitions")
-    fresh = not any(os.path.exists(os.path.join(run_dir, f)) for f in (CONFIG, CHECKPOINT))
-    if fifo_prefix_of and fresh and os.path.exists(os.path.join(fifo_prefix_of, FIFO_PREFIX)):
+    if (fifo_prefix_of and not holds_run(run_dir)
+            and os.path.exists(os.path.join(fifo_prefix_of, FIFO_PREFIX))):
         run = Run.from_fifo_prefix(fifo_prefix_of, config, run_dir, devices)
-        log(f"   starts at iteration {_branched_at(run_dir)} of {fifo_prefix_of}: up to there "
+        log(f"   starts at iteration {branched_at(run_dir)} of {fifo_prefix_of}: up to there "
             f"{LABELS[agent]} and {LABELS['ce-rmr']} are one computation (RMR has kept no "
             f"memory yet)")
     else:
@@ -98,12 +97,7 @@ def train_agent(preset: str, agent: str, overrides: dict, run_dir: str, rounds: 
 def share_fifo_prefix(configs: dict) -> bool:
     """Whether CE can start at CE + RMR's FIFO prefix (`Run.from_fifo_prefix`): both are in
     the study, with the binary reward, and their configs differ in RMR alone."""
-    if not {"ce", "ce-rmr"} <= set(configs):
-        return False
-    rmr, ce = configs["ce-rmr"], configs["ce"]
-    if not rmr.rmr or ce.rmr or rmr.reward_kind != REWARD_BINARY:
-        return False
-    return {d.split(":")[0] for d in config_diff(rmr, ce)} <= {"agent", "rmr"}
+    return {"ce", "ce-rmr"} <= set(configs) and fifo_prefix_pair(configs["ce-rmr"], configs["ce"])
 
 
 class StudyClock:
@@ -326,13 +320,7 @@ def reproduce(preset: str, out: str, rounds: int = 5, episodes: int = 1000,
 
 def _fifo_prefix_iterations(task: dict) -> int:
     """The iterations CE took from CE + RMR's FIFO prefix (0: it trained alone)."""
-    return _branched_at(task["run_dir"]) if task.get("fifo_prefix_of") else 0
-
-
-def _branched_at(run_dir: str) -> int:
-    """The iteration a branched run started at (config.json's `branched_from`), else 0."""
-    with open(os.path.join(run_dir, CONFIG)) as f:
-        return json.load(f).get("branched_from", {}).get("iteration", 0)
+    return branched_at(task["run_dir"]) if task.get("fifo_prefix_of") else 0
 
 
 def _train_wall_s(metrics: dict[int, list[dict]]) -> float:

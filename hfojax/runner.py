@@ -190,7 +190,7 @@ class Run:
     def __init__(self, config: Config, run_dir: str, seeds: int, seed: int = 0, devices=1,
                  keep_fifo_prefix: bool = False):
         self.config, self.run_dir = config, run_dir
-        if keep_fifo_prefix and not (config.rmr and config.reward_kind == REWARD_BINARY):
+        if keep_fifo_prefix and not _has_fifo_prefix(config):
             raise RunError("keep_fifo_prefix: only an RMR run with the binary reward has a "
                            "FIFO prefix (its memories return 0 until the first goal)")
         self.keep_fifo_prefix = keep_fifo_prefix
@@ -304,7 +304,7 @@ class Run:
         reached alone. Train it with `train(resume=True)`."""
         source = cls.open(source_dir)
         changes = config_diff(source.config, config)
-        if config.rmr or {d.split(":")[0] for d in changes} - {"agent", "rmr"}:
+        if not fifo_prefix_pair(source.config, config):
             raise RunError(f"from_fifo_prefix of {source_dir}: the config must be the "
                            f"source's without RMR, not ({'; '.join(changes)})")
         if not os.path.exists(os.path.join(source_dir, FIFO_PREFIX)):
@@ -581,8 +581,31 @@ def read_fifo_prefix(run_dir: str) -> dict:
         return json.load(f)
 
 
+def _has_fifo_prefix(config: Config) -> bool:
+    """An RMR run with the binary reward: its memories return 0 until the first goal."""
+    return config.rmr and config.reward_kind == REWARD_BINARY
+
+
+def fifo_prefix_pair(source: Config, config: Config) -> bool:
+    """Whether a run of `config` can start at the FIFO prefix of a run of `source`
+    (`Run.from_fifo_prefix`): `source` has one, and `config` is it without RMR."""
+    changed = {f.name for f in dataclasses.fields(Config)
+               if getattr(source, f.name) != getattr(config, f.name)}
+    return _has_fifo_prefix(source) and not config.rmr and changed <= {"agent", "rmr"}
+
+
+def branched_at(run_dir: str) -> int:
+    """The iteration a branch started at (config.json's `branched_from`), else 0."""
+    return _read_meta(run_dir).get("branched_from", {}).get("iteration", 0)
+
+
+def holds_run(run_dir: str) -> bool:
+    """Whether `run_dir` holds (part of) a run: its config, metrics or checkpoint."""
+    return any(os.path.exists(os.path.join(run_dir, f)) for f in (CONFIG, METRICS, CHECKPOINT))
+
+
 def _require_no_run(run_dir: str) -> None:
-    if any(os.path.exists(os.path.join(run_dir, f)) for f in (CONFIG, METRICS, CHECKPOINT)):
+    if holds_run(run_dir):
         raise RunError(f"{run_dir} already holds a run; branch into another directory")
 
 
