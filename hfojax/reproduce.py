@@ -7,7 +7,8 @@ seeds, one vmapped program per agent), then each round's exploiter plays
 preset) the best exploiter that selection kept plays the same test episodes
 too (the reference code's protocol). DDPG + CE starts at DDPG + CE + RMR's FIFO prefix
 where the two differ in RMR alone (`share_fifo_prefix`, `Run.from_fifo_prefix`): they are
-one computation until RMR first keeps a memory. Writes, under the output directory, one run
+one computation until RMR first keeps a memory (then CE + RMR's copy of the prefix is
+removed, `remove_fifo_prefix`). Writes, under the output directory, one run
 directory per agent, `table1.md`, `table1.json`, and the figures
 `fig4_reward.png`, `fig5_curiosity.png` and `success_rate.png`.
 """
@@ -30,7 +31,7 @@ from hfojax.config import make_config
 from hfojax.errors import REFUSALS, RunError, require_int
 from hfojax.runner import (CHECKPOINT, FIFO_PREFIX, METRICS, Run, branched_at, evaluate_run,
                            fifo_prefix_pair, fmt_time, holds_run, parse_time, read_fifo_prefix,
-                           read_metrics_rows, run_platforms)
+                           read_metrics_rows, remove_fifo_prefix, run_platforms)
 
 # Table 1 of the paper: success rate of the 5 rounds, 1000 test episodes each.
 PAPER_TABLE1 = {
@@ -85,6 +86,7 @@ def train_agent(preset: str, agent: str, overrides: dict, run_dir: str, rounds: 
     if (fifo_prefix_of and not holds_run(run_dir)
             and os.path.exists(os.path.join(fifo_prefix_of, FIFO_PREFIX))):
         run = Run.from_fifo_prefix(fifo_prefix_of, config, run_dir, devices)
+        remove_fifo_prefix(fifo_prefix_of)  # final: CE + RMR writes it no more
         log(f"   starts at iteration {branched_at(run_dir)} of {fifo_prefix_of}: up to there "
             f"{LABELS[agent]} and {LABELS['ce-rmr']} are one computation (RMR has kept no "
             f"memory yet)")

@@ -19,7 +19,8 @@ A run directory holds
                 checkpoint of the last chunk at which its replay was still FIFO's, hard-
                 linked, with fifo_prefix_best.msgpack and fifo_prefix.json (its iteration,
                 and `final` once no later chunk can be); a CE run starts there
-                (`Run.from_fifo_prefix`), as the two are one computation up to it.
+                (`Run.from_fifo_prefix`), as the two are one computation up to it;
+                `reproduce` then removes the two .msgpack (`remove_fifo_prefix`).
 A run stopped at any moment leaves the last complete checkpoint; on resume the
 metrics rows after it are dropped, so the run continues to the same numbers as
 an uninterrupted one (the chunk function is deterministic given its state).
@@ -579,6 +580,15 @@ def read_fifo_prefix(run_dir: str) -> dict:
         return {"iteration": 0, "final": False}
     with open(path) as f:
         return json.load(f)
+
+
+def remove_fifo_prefix(run_dir: str) -> None:
+    """Remove the FIFO prefix's checkpoint and best model (a CE run has started from them;
+    once the checkpoint moves on, the prefix is a copy of its own: 1.5 GB at the `quick`
+    preset). fifo_prefix.json stays, the record of where the prefix was."""
+    for name in (FIFO_PREFIX, FIFO_PREFIX_BEST):
+        with contextlib.suppress(FileNotFoundError):
+            os.remove(os.path.join(run_dir, name))
 
 
 def _has_fifo_prefix(config: Config) -> bool:

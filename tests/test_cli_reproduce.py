@@ -42,6 +42,9 @@ def test_reproduce_one_round(reproduced):
     assert table["agents"]["ce"]["success_rate"] == table["agents"]["ce-rmr"]["success_rate"]
     assert ("DDPG + CE started at iteration 40 of DDPG + CE + RMR's run"
             in Path(out, "table1.md").read_text())
+    # CE holds the prefix's state now: CE + RMR's copy is gone, its record stays
+    assert sorted(n for n in os.listdir(Path(out, "ce-rmr")) if n.startswith("fifo_prefix")) == [
+        runner.FIFO_PREFIX_META]
     for name in ("table1.md", "fig4_reward.png", "fig5_curiosity.png", "success_rate.png"):
         assert os.path.getsize(os.path.join(out, name)) > 0
 
