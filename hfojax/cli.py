@@ -19,7 +19,7 @@ import json
 import os
 import sys
 
-from hfojax.config import AGENTS, FIELDS, PRESETS, make_config
+from hfojax.config import AGENTS, FIELDS, PRESETS, make_config, require_overrides
 
 
 class CliError(Exception):
@@ -50,8 +50,9 @@ def _positive(text: str) -> int:
     return value
 
 
-def _config_from(args):
-    overrides = dict(args.set or [])
+def _overrides_from(args, base=None) -> dict:
+    """Config fields: `base`'s, then --config's JSON file's, then --set's (which win)."""
+    overrides, file_values = dict(args.set or []), {}
     if args.config:
         try:
             with open(args.config) as f:
@@ -63,11 +64,11 @@ def _config_from(args):
         unknown = sorted(set(file_values) - set(FIELDS))
         if unknown:
             raise CliError(f"--config {args.config}: unknown field(s) {', '.join(unknown)}")
-        overrides = {**file_values, **overrides}
-    for name in ("preset", "agent"):
-        if name in overrides:
-            raise CliError(f"{name} is chosen with --{name}, not with --set or --config")
-    return make_config(args.preset, args.agent, **overrides)
+    return require_overrides({**(base or {}), **file_values, **overrides})
+
+
+def _config_from(args):
+    return make_config(args.preset, args.agent, **_overrides_from(args))
 
 
 def _changed_config(run_dir: str, args):
@@ -78,10 +79,8 @@ def _changed_config(run_dir: str, args):
     if not (args.set or args.config or args.agent or args.preset):
         return config
     base = {k: v for k, v in dataclasses.asdict(config).items() if k not in ("agent", "preset")}
-    return _config_from(argparse.Namespace(
-        **{**vars(args), "agent": args.agent or config.agent,
-           "preset": args.preset or config.preset,
-           "set": list(base.items()) + list(args.set or [])}))
+    return make_config(args.preset or config.preset, args.agent or config.agent,
+                       **_overrides_from(args, base))
 
 
 def cmd_train(args) -> int:
@@ -133,10 +132,10 @@ def _default_jobs(n_agents: int) -> int:
 def cmd_reproduce(args) -> int:
     from hfojax.reproduce import reproduce
 
-    overrides = dict(args.set or [])
     jobs = args.jobs or _default_jobs(len(args.agents))
     reproduce(args.preset, args.out, rounds=args.rounds, episodes=args.episodes,
-              agents=args.agents, overrides=overrides, devices=args.devices, jobs=jobs)
+              agents=args.agents, overrides=_overrides_from(args), devices=args.devices,
+              jobs=jobs)
     return 0
 
 
@@ -186,12 +185,17 @@ def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="hfojax", description=__doc__.split("\n\n")[0])
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
 
+    def override_args(p):
+        p.add_argument("--set", action="append", type=parse_override, metavar="FIELD=VALUE",
+                       help="override one Config field (JSON value), repeatable")
+        p.add_argument("--config", metavar="FILE.json",
+                       help="a JSON object of Config fields (--set wins over it), e.g. "
+                            "experiments/setting_unturned.json")
+
     def config_args(p, defaults: bool):
         p.add_argument("--agent", choices=sorted(AGENTS), default="ce-rmr" if defaults else None)
         p.add_argument("--preset", choices=sorted(PRESETS), default="quick" if defaults else None)
-        p.add_argument("--set", action="append", type=parse_override, metavar="FIELD=VALUE",
-                       help="override one Config field (JSON value), repeatable")
-        p.add_argument("--config", metavar="FILE.json", help="a JSON object of Config fields")
+        override_args(p)
 
     def model_arg(p):
         p.add_argument("--model", choices=["last", "best"], default="last",
@@ -229,7 +233,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--episodes", type=_positive, default=1000, help="test episodes per round")
     p.add_argument("--agents", nargs="+", choices=sorted(AGENTS),
                    default=["ddpg", "ce", "ce-rmr", "ddpg-shaped"])
-    p.add_argument("--set", action="append", type=parse_override, metavar="FIELD=VALUE")
+    override_args(p)
     p.add_argument("--devices", default=1, metavar="all|N", help="shard the rounds over devices")
     p.add_argument("--jobs", type=_positive, default=None,
                    help="agents trained at a time, each in its own process pinned to its "

@@ -269,6 +269,16 @@ def _check(cfg: Config) -> Config:
 FIELDS = {f.name: f for f in dataclasses.fields(Config)}
 
 
+def require_overrides(overrides: dict[str, Any]) -> dict[str, Any]:
+    """`overrides` if it leaves out preset and agent, which are chosen on their own (as
+    `make_config`'s arguments), else an InputError naming the field."""
+    for name in ("preset", "agent"):
+        if name in overrides:
+            raise InputError(f"{name} is chosen on its own (--{name}), not as a Config "
+                             f"override (--set, --config)")
+    return overrides
+
+
 def make_config(preset: str = "quick", agent: str = "ce-rmr", **overrides: Any) -> Config:
     """The preset's config for an agent, with overrides; raises InputError naming a bad field."""
     if preset not in PRESETS:

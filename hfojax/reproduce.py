@@ -27,7 +27,7 @@ import time
 
 import numpy as np
 
-from hfojax.config import make_config
+from hfojax.config import make_config, require_overrides
 from hfojax.errors import REFUSALS, RunError, require_int
 from hfojax.runner import (CHECKPOINT, FIFO_PREFIX, METRICS, Run, branched_at, evaluate_run,
                            fifo_prefix_pair, fmt_time, holds_run, parse_time, read_fifo_prefix,
@@ -249,8 +249,8 @@ def reproduce(preset: str, out: str, rounds: int = 5, episodes: int = 1000,
     then test each round and write Table 1 and the figures."""
     for name, value in (("rounds", rounds), ("episodes", episodes), ("jobs", jobs)):
         require_int(name, value, 1)  # before anything is written
+    overrides = require_overrides(overrides or {})
     os.makedirs(out, exist_ok=True)
-    overrides = overrides or {}
     configs = {a: make_config(preset, a, **overrides) for a in agents}
     tasks = [dict(preset=preset, agent=a, overrides=overrides, run_dir=os.path.join(out, a),
                   rounds=rounds, devices=devices) for a in agents]

@@ -69,8 +69,13 @@ def test_resume_refuses_to_shorten_a_run(trained, capsys):
     assert "cannot be shortened" in err and len(err.splitlines()) == 1
 
 
-def test_resume_refuses_a_changed_config(trained, capsys):
-    assert cli.main(["train", "--resume", trained, "--set", "batch_size=32"]) == 2
+@pytest.mark.parametrize("how", ["set", "config"])
+def test_resume_refuses_a_changed_config(how, trained, tmp_path, capsys):
+    """--config's fields count on resume as --set's do (they were once ignored there)."""
+    cfg = tmp_path / "cfg.json"
+    cfg.write_text(json.dumps({"batch_size": 32}))
+    change = ["--set", "batch_size=32"] if how == "set" else ["--config", str(cfg)]
+    assert cli.main(["train", "--resume", trained, *change]) == 2
     err = capsys.readouterr().err.strip()
     assert "batch_size: 16 -> 32" in err and len(err.splitlines()) == 1
 

@@ -65,11 +65,33 @@ def test_reproduce_in_worker_processes_gives_the_same_numbers(reproduced, tmp_pa
     assert jobs_table["ce"]["success_rate"] == table["ce"]["success_rate"]
 
 
-def test_reproduce_refuses_a_run_directory_of_another_config(reproduced, capsys):
+@pytest.mark.parametrize("how", ["set", "config"])
+def test_reproduce_refuses_a_run_directory_of_another_config(how, reproduced, tmp_path, capsys):
+    cfg = tmp_path / "cfg.json"
+    cfg.write_text(json.dumps({"gamma": 0.98}))  # a field that REPRODUCE_TINY's --set leaves
+    change = ["--set", "gamma=0.98"] if how == "set" else ["--config", str(cfg)]
     assert cli.main(["reproduce", "--out", reproduced, "--jobs", "1", "--agents", "ddpg",
-                     *REPRODUCE_TINY, "--set", "batch_size=32"]) == 2
+                     *REPRODUCE_TINY, *change]) == 2
     err = capsys.readouterr().err.strip()
-    assert "batch_size: 16 -> 32" in err and len(err.splitlines()) == 1
+    assert "gamma: 0.99 -> 0.98" in err and len(err.splitlines()) == 1
+
+
+@pytest.mark.parametrize("override", ['agent="ddpg"', 'preset="paper"'])
+def test_reproduce_refuses_preset_or_agent_as_an_override(override, tmp_path, capsys):
+    out = tmp_path / "out"
+    assert cli.main(["reproduce", "--out", str(out), "--set", override]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "is chosen on its own" in err and len(err.splitlines()) == 1
+    assert not out.exists()
+
+
+def test_the_setting_file_holds_config_fields():
+    """experiments/setting_unturned.json, the README's command for the setting that learns."""
+    values = json.loads(Path(__file__).parents[1].joinpath(
+        "experiments", "setting_unturned.json").read_text())
+    for agent in ("ddpg", "ce", "ce-rmr", "ddpg-shaped"):
+        config = make_config("quick", agent, **values)
+        assert config.learner == "mp-dqn" and config.train_iters == 60_000
 
 
 def test_reproduce_refuses_run_directories_another_process_trains(tmp_path, capsys):
