@@ -14,6 +14,9 @@ state's size computed from its arrays (replay included). Reports
 One configuration alone, with Config fields changed (`hfojax train --set`'s syntax),
 e.g. the MP-DQN learner with advantage learning:
     python benchmarks/train_throughput.py --one quick ce-rmr 128 5 100 learner=mp-dqn advantage_alpha=0.9
+With --profile DIR, one more call of the same length runs under `jax.profiler.trace` (its
+trace in DIR), and the ms per iteration of each kind of XLA operation (the name without
+its number: `dot`, a fusion's kind) is printed before the JSON line.
 """
 
 from __future__ import annotations
@@ -27,7 +30,31 @@ import sys
 import time
 
 
-def measure(preset: str, agent: str, n_envs: int, seeds: int, iters: int, **sets) -> dict:
+def op_kinds(trace_dir: str, iters: int) -> list[tuple[str, float, float]]:
+    """(kind, ms per iteration, calls per iteration) of the XLA operations in a perfetto
+    trace, costliest first: a kind is an operation's name without its number."""
+    import glob
+    import gzip
+    import re
+    from collections import Counter
+
+    (path,) = glob.glob(os.path.join(trace_dir, "**", "perfetto_trace.json.gz"), recursive=True)
+    with gzip.open(path) as f:
+        events = json.load(f)
+    events = events["traceEvents"] if isinstance(events, dict) else events
+    us, calls = Counter(), Counter()
+    for e in events:  # complete events of the thunks, not the executor's or Python's spans
+        name = e.get("name", "")
+        if e.get("ph") != "X" or name.startswith(("$", "ThunkExecutor", "while", "end: ")):
+            continue
+        kind = re.sub(r"[.\d]+$", "", name)
+        us[kind] += e.get("dur", 0)
+        calls[kind] += 1
+    return [(k, t / 1e3 / iters, calls[k] / iters) for k, t in us.most_common()]
+
+
+def measure(preset: str, agent: str, n_envs: int, seeds: int, iters: int, profile=None,
+            **sets) -> dict:
     import jax
     import jax.numpy as jnp
 
@@ -55,6 +82,15 @@ def measure(preset: str, agent: str, n_envs: int, seeds: int, iters: int, **sets
     jax.block_until_ready(m)
     dt = time.perf_counter() - t0
     assert bool(m["updated"].all())
+    if profile:
+        with jax.profiler.trace(profile, create_perfetto_trace=True):
+            state, m = run(state, jnp.int32(start + 2 * iters), iters)
+            jax.block_until_ready(m)
+        kinds = op_kinds(profile, iters)
+        print(f"{'XLA operation kind':<32}{'ms/iter':>9}{'calls/iter':>11}")
+        for kind, ms, n in kinds[:15]:
+            print(f"{kind:<32}{ms:>9.2f}{n:>11.1f}")
+        print(f"{'all':<32}{sum(ms for _, ms, _ in kinds):>9.2f}")
     return {"preset": preset, "agent": agent, "sets": sets, "n_envs": n_envs,
             "seeds": seeds, "iters": iters, "ms_per_iter": 1e3 * dt / iters,
             "env_steps_per_s": iters * n_envs * seeds / dt, "iters_per_s": iters / dt,
@@ -82,13 +118,15 @@ def main():
     parser.add_argument("--paper-envs", type=int, nargs="+", default=[64])
     parser.add_argument("--iters", type=int, default=20)
     parser.add_argument("--json")
+    parser.add_argument("--profile", metavar="DIR", help="with --one: a trace, and the time "
+                        "per kind of XLA operation")
     args = parser.parse_args()
     if args.one:
         from hfojax.cli import parse_override
 
         preset, agent, n_envs, seeds, iters, *sets = args.one
         print(json.dumps(measure(preset, agent, int(n_envs), int(seeds), int(iters),
-                                 **dict(parse_override(s) for s in sets))))
+                                 args.profile, **dict(parse_override(s) for s in sets))))
         return
     import jax
     print(f"jax {jax.__version__} on {jax.devices()}; {os.cpu_count()} cores; "
