@@ -19,7 +19,8 @@ import json
 import os
 import sys
 
-from hfojax.config import AGENTS, FIELDS, PRESETS, make_config, require_overrides
+from hfojax.config import (AGENTS, FIELDS, PRESETS, for_agent, make_config,
+                           require_overrides)
 
 
 class CliError(Exception):
@@ -84,14 +85,15 @@ def _changed_config(run_dir: str, args):
 
 
 def cmd_train(args) -> int:
-    from hfojax.runner import Run, read_config
+    from hfojax.runner import Run, branched_at, holds_run, read_config
 
-    if args.resume and args.branch:
-        raise CliError("--resume and --branch exclude each other")
+    starts = [f"--{n}" for n in ("resume", "branch", "from_fifo_prefix") if getattr(args, n)]
+    if len(starts) > 1:
+        raise CliError(f"{' and '.join(starts)} exclude each other")
     if args.resume:  # Run refuses every change but train_iters
         _, seeds, seed = read_config(args.resume)
         return Run(_changed_config(args.resume, args), args.resume, seeds, seed,
-                   args.devices).train(resume=True)
+                   args.devices, keep_fifo_prefix=args.keep_fifo_prefix).train(resume=True)
     if not args.out:
         raise CliError("train needs --out DIR (or --resume DIR)")
     if args.branch:
@@ -99,12 +101,23 @@ def cmd_train(args) -> int:
                          args.devices)
         print(f"branched {args.branch} into {args.out}")
         return run.train(resume=True)
+    if args.from_fifo_prefix:
+        if args.set or args.config or args.preset or args.agent not in (None, "ce"):
+            raise CliError("--from-fifo-prefix trains DDPG + CE with the source run's config "
+                           "(up to the prefix the two are one computation): no --set, "
+                           "--config, --preset or other --agent")
+        run = Run.from_fifo_prefix(args.from_fifo_prefix,
+                                   for_agent(read_config(args.from_fifo_prefix)[0], "ce"),
+                                   args.out, args.devices)
+        print(f"started {args.out} at iteration {branched_at(args.out)} of "
+              f"{args.from_fifo_prefix}'s FIFO prefix")
+        return run.train(resume=True)
     args.agent, args.preset = args.agent or "ce-rmr", args.preset or "quick"
     config = _config_from(args)
-    if any(os.path.exists(os.path.join(args.out, f))
-           for f in ("checkpoint.msgpack", "config.json", "metrics.csv")):
+    if holds_run(args.out):
         raise CliError(f"{args.out} already holds a run; use --resume {args.out} or another --out")
-    run = Run(config, args.out, args.seeds, args.seed, args.devices)  # checks --devices
+    run = Run(config, args.out, args.seeds, args.seed, args.devices,  # checks --devices
+              keep_fifo_prefix=args.keep_fifo_prefix)
     print(f"training {args.seeds} seed(s) of {config.agent} ({config.preset}) into {args.out}")
     return run.train()
 
@@ -216,6 +229,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--branch", metavar="DIR",
                    help="start a new run (--out) from DIR's last checkpoint, with --set changes "
                         "that keep the training state's shapes (seeds from DIR)")
+    p.add_argument("--keep-fifo-prefix", action="store_true",
+                   help="(an RMR run with the binary reward) keep the last checkpoint at which "
+                        "its replay is still FIFO's, where --from-fifo-prefix starts CE")
+    p.add_argument("--from-fifo-prefix", metavar="DIR",
+                   help="start DDPG + CE (--out) at the FIFO prefix that DIR's CE + RMR run "
+                        "kept: the two are one computation up to there (DIR's config, seeds)")
     p.add_argument("--devices", default=1, metavar="all|N",
                    help="shard the seeds (or, for one seed, the environments) over devices")
     p.set_defaults(func=cmd_train)

@@ -30,8 +30,9 @@ import numpy as np
 from hfojax.config import make_config, require_overrides
 from hfojax.errors import REFUSALS, RunError, require_int
 from hfojax.runner import (CHECKPOINT, FIFO_PREFIX, METRICS, Run, branched_at, evaluate_run,
-                           fifo_prefix_pair, fmt_time, holds_run, parse_time, read_fifo_prefix,
-                           read_metrics_rows, remove_fifo_prefix, run_platforms)
+                           fifo_prefix_pair, fifo_prefix_reach, fmt_time, holds_run, parse_time,
+                           read_fifo_prefix, read_metrics_rows, remove_fifo_prefix,
+                           run_platforms)
 
 # Table 1 of the paper: success rate of the 5 rounds, 1000 test episodes each.
 PAPER_TABLE1 = {
@@ -264,9 +265,10 @@ def reproduce(preset: str, out: str, rounds: int = 5, episodes: int = 1000,
     order = sorted(tasks, key=lambda t: (not configs[t["agent"]].curiosity,
                                          "fifo_prefix_of" in t))
 
-    def head_start(agent):  # the share of CE's iterations in CE + RMR's FIFO prefix so far
+    def head_start(agent):  # the share of CE's iterations that CE + RMR's prefix will reach
         source = by_agent[agent].get("fifo_prefix_of")
-        return read_fifo_prefix(source)["iteration"] / configs[agent].train_iters if source else 0.0
+        return (fifo_prefix_reach(read_fifo_prefix(source), configs["ce-rmr"])
+                / configs[agent].train_iters if source else 0.0)
 
     clock = StudyClock({t["agent"]: configs[t["agent"]].train_iters
                         * (1.0 if configs[t["agent"]].curiosity else COST_WITHOUT_CE)

@@ -342,6 +342,7 @@ class Run:
                 if os.path.exists(os.path.join(self.run_dir, name)):
                     _link(os.path.join(self.run_dir, name), os.path.join(self.run_dir, link))
             prefix["iteration"] = iteration
+        prefix["limit"] = None if math.isinf(limit) else int(limit)
         prefix["final"] = (iteration >= c.train_iters
                            or min(iteration + c.chunk_iters, c.train_iters) > limit)
         atomic_write(os.path.join(self.run_dir, FIFO_PREFIX_META), json.dumps(prefix).encode())
@@ -574,12 +575,27 @@ def fifo_prefix_limit(config: Config, first_goal) -> float:
 
 
 def read_fifo_prefix(run_dir: str) -> dict:
-    """fifo_prefix.json: the prefix's iteration and whether it is final (none yet: 0)."""
+    """fifo_prefix.json: the prefix's iteration, whether it is final, and its limit
+    (`fifo_prefix_limit`, None before any goal); none yet: iteration 0."""
     path = os.path.join(run_dir, FIFO_PREFIX_META)
     if not os.path.exists(path):
-        return {"iteration": 0, "final": False}
+        return {"iteration": 0, "final": False, "limit": None}
     with open(path) as f:
-        return json.load(f)
+        return {"limit": None, **json.load(f)}
+
+
+def fifo_prefix_reach(prefix: dict, config: Config) -> int:
+    """The iteration a FIFO prefix (`read_fifo_prefix`) of a run of `config` reaches at
+    the least: its own once final; else the last chunk's end within its limit, which a
+    goal in the next iteration would set where none has come."""
+    if prefix["final"]:
+        return prefix["iteration"]
+    limit = prefix["limit"]
+    if limit is None:
+        limit = prefix["iteration"] + replay.first_examination(config.replay_capacity,
+                                                               config.n_envs)
+    reach = min(limit - limit % config.chunk_iters, config.train_iters)
+    return max(prefix["iteration"], reach)
 
 
 def remove_fifo_prefix(run_dir: str) -> None:

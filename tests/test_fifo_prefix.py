@@ -1,21 +1,23 @@
 """CE + RMR's FIFO prefix: CE starts where RMR's replay stops being FIFO's, and goes on
 to the numbers it reaches alone (hfojax.runner, `reproduce`)."""
 
+import json
 import math
 import os
+from pathlib import Path
 
 import jax
 import numpy as np
 import pytest
 from flax import serialization
 
-from hfojax import reproduce
+from hfojax import cli, reproduce
 from hfojax.config import make_config
 from hfojax.errors import RunError
 from hfojax.params import REWARD_HAND_CRAFTED
 from hfojax.runner import (CHECKPOINT, FIFO_PREFIX, Run, _platforms, atomic_write,
-                           fifo_prefix_limit, platform, read_fifo_prefix, run_platforms)
-from tiny_runs import TINY, metrics_without_wall_time
+                           fifo_prefix_limit, fifo_prefix_reach, platform, read_fifo_prefix, run_platforms)
+from tiny_runs import TINY, metrics_without_wall_time, sets
 
 TINY_80 = {**TINY, "hidden": (16,), "predictor_hidden": (16,), "train_iters": 80}
 
@@ -34,7 +36,7 @@ def test_ce_from_the_fifo_prefix_of_ce_rmr_goes_on_as_ce_alone(tmp_path):
     alone, rmr, ce = (str(tmp_path / d) for d in ("alone", "ce-rmr", "ce"))
     assert Run(config("ce"), alone, 2).train() == 0
     assert Run(config("ce-rmr"), rmr, 2, keep_fifo_prefix=True).train(max_chunks=1) == 0
-    assert read_fifo_prefix(rmr) == {"iteration": 40, "final": False}  # no goal yet
+    assert read_fifo_prefix(rmr) == {"iteration": 40, "final": False, "limit": None}  # no goal yet
     run = Run.from_fifo_prefix(rmr, config("ce"), ce)
     assert run.train(resume=True) == 0
     assert metrics_without_wall_time(ce) == metrics_without_wall_time(alone)
@@ -44,7 +46,7 @@ def test_ce_from_the_fifo_prefix_of_ce_rmr_goes_on_as_ce_alone(tmp_path):
     assert all(np.array_equal(a[k], b[k]) for k in a)
     # CE + RMR trained on to its end: the prefix is its last checkpoint, and final
     assert Run(config("ce-rmr"), rmr, 2, keep_fifo_prefix=True).train(resume=True) == 0
-    assert read_fifo_prefix(rmr) == {"iteration": 80, "final": True}
+    assert read_fifo_prefix(rmr) == {"iteration": 80, "final": True, "limit": None}
     assert os.path.samefile(os.path.join(rmr, FIFO_PREFIX), os.path.join(rmr, CHECKPOINT))
 
 
@@ -60,15 +62,30 @@ def test_the_fifo_prefix_stops_before_a_goals_memory_can_be_examined(tmp_path):
             return read_fifo_prefix(run.run_dir), int(f.read())
 
     run = Run(c, str(tmp_path), 2, keep_fifo_prefix=True)
-    assert chunk(run, 40, [-1, -1]) == ({"iteration": 40, "final": False}, 40)
-    assert chunk(run, 80, [50, -1]) == ({"iteration": 80, "final": False}, 80)  # limit 300
-    assert chunk(run, 280, [50, -1]) == ({"iteration": 280, "final": True}, 280)  # 320 > 300
-    assert chunk(run, 320, [50, 60]) == ({"iteration": 280, "final": True}, 280)  # kept
+    assert chunk(run, 40, [-1, -1]) == ({"iteration": 40, "final": False, "limit": None}, 40)
+    assert chunk(run, 80, [50, -1]) == ({"iteration": 80, "final": False, "limit": 300}, 80)
+    assert chunk(run, 280, [50, -1]) == ({"iteration": 280, "final": True, "limit": 300}, 280)  # 320 > 300
+    assert chunk(run, 320, [50, 60]) == ({"iteration": 280, "final": True, "limit": 300}, 280)  # kept
     # a goal late in a chunk puts that chunk's end past the limit: the one before is final
     late = Run(c, str(tmp_path / "late"), 2, keep_fifo_prefix=True)
     os.makedirs(late.run_dir)
-    assert chunk(late, 360, [-1, -1]) == ({"iteration": 360, "final": False}, 360)
-    assert chunk(late, 400, [-1, 380 - 250]) == ({"iteration": 360, "final": True}, 360)
+    assert chunk(late, 360, [-1, -1]) == ({"iteration": 360, "final": False, "limit": None}, 360)
+    assert chunk(late, 400, [-1, 380 - 250]) == ({"iteration": 360, "final": True, "limit": 380},
+                                                 360)
+
+
+def test_the_fifo_prefix_reach_bounds_where_ce_will_start():
+    """The study clock's head start for CE: the least iteration the prefix will reach."""
+    c = config("ce-rmr", train_iters=1000)  # chunks of 40; a goal's memories: 250 iterations
+
+    def reach(iteration, final, limit):
+        return fifo_prefix_reach({"iteration": iteration, "final": final, "limit": limit}, c)
+
+    assert reach(280, True, 300) == 280  # final: where it is
+    assert reach(80, False, 300) == 280  # a goal came: the last chunk's end within the limit
+    assert reach(80, False, None) == 320  # none yet: one in the next iteration, limit 330
+    assert reach(960, False, None) == 1000  # the run ends first
+    assert reach(360, False, 370) == 360  # never less than where it is
 
 
 def test_a_fifo_prefix_needs_rmr_with_the_binary_reward_and_the_same_config(tmp_path):
@@ -104,3 +121,24 @@ def test_a_branch_was_trained_where_its_source_was_up_to_the_branch():
             "platform_changes": [{"iteration": 9, "platform": "C"}]}
     assert _platforms(meta) == ["A", "B", "C"]
     assert _platforms({"platform": None}) == [None]  # older than the record
+
+
+def test_the_train_command_keeps_a_fifo_prefix_and_starts_ce_there(tmp_path, capsys):
+    rmr, ce = str(tmp_path / "ce-rmr"), str(tmp_path / "ce")
+    tiny = sets({**TINY, "train_iters": 40})
+    assert cli.main(["train", "--agent", "ce-rmr", "--seeds", "2", "--keep-fifo-prefix",
+                     "--out", rmr, *tiny]) == 0
+    assert read_fifo_prefix(rmr)["final"]
+    for extra, needle in ((["--set", "gamma=0.98"], "no --set"),
+                          (["--agent", "ddpg"], "other --agent"),
+                          (["--resume", rmr], "exclude each other")):
+        assert cli.main(["train", "--from-fifo-prefix", rmr, "--out", ce, *extra]) == 2
+        err = capsys.readouterr().err.strip()
+        assert needle in err and len(err.splitlines()) == 1
+    assert not os.path.exists(ce)
+    assert cli.main(["train", "--from-fifo-prefix", rmr, "--out", ce]) == 0
+    assert "started " + ce + " at iteration 40 of " in capsys.readouterr().out
+    meta = json.loads(Path(ce, "config.json").read_text())
+    assert (meta["config"]["agent"], meta["config"]["rmr"]) == ("ce", False)
+    assert meta["branched_from"]["iteration"] == 40
+    assert metrics_without_wall_time(ce) == metrics_without_wall_time(rmr)
