@@ -33,6 +33,7 @@ from hfojax.runner import (CHECKPOINT, FIFO_PREFIX, METRICS, Run, branched_at, e
                            fifo_prefix_pair, fifo_prefix_reach, fmt_time, holds_run, parse_time,
                            read_fifo_prefix, read_metrics_rows, remove_fifo_prefix,
                            run_platforms)
+from hfojax.sharding import select_devices
 
 # Table 1 of the paper: success rate of the 5 rounds, 1000 test episodes each.
 PAPER_TABLE1 = {
@@ -251,6 +252,7 @@ def reproduce(preset: str, out: str, rounds: int = 5, episodes: int = 1000,
     for name, value in (("rounds", rounds), ("episodes", episodes), ("jobs", jobs)):
         require_int(name, value, 1)  # before anything is written
     overrides = require_overrides(overrides or {})
+    select_devices(devices)  # here, not in each worker
     os.makedirs(out, exist_ok=True)
     configs = {a: make_config(preset, a, **overrides) for a in agents}
     tasks = [dict(preset=preset, agent=a, overrides=overrides, run_dir=os.path.join(out, a),

@@ -76,13 +76,18 @@ def test_reproduce_refuses_a_run_directory_of_another_config(how, reproduced, tm
     assert "gamma: 0.99 -> 0.98" in err and len(err.splitlines()) == 1
 
 
-@pytest.mark.parametrize("override", ['agent="ddpg"', 'preset="paper"'])
-def test_reproduce_refuses_preset_or_agent_as_an_override(override, tmp_path, capsys):
+@pytest.mark.parametrize("argv, needle", [
+    (["--set", 'agent="ddpg"'], "agent is chosen on its own"),
+    (["--set", 'preset="paper"'], "preset is chosen on its own"),
+    (["--devices", "99"], "--devices 99: must be in [1, "),  # before any worker starts
+])
+def test_reproduce_refuses_bad_arguments_in_one_line_before_writing(argv, needle, tmp_path,
+                                                                    capsys):
     out = tmp_path / "out"
-    assert cli.main(["reproduce", "--out", str(out), "--set", override]) == 2
-    err = capsys.readouterr().err.strip()
-    assert "is chosen on its own" in err and len(err.splitlines()) == 1
-    assert not out.exists()
+    assert cli.main(["reproduce", "--out", str(out), *argv]) == 2
+    captured = capsys.readouterr()
+    assert needle in captured.err and len(captured.err.strip().splitlines()) == 1
+    assert not captured.out and not out.exists()
 
 
 def test_the_setting_file_holds_config_fields():
