@@ -77,11 +77,13 @@ def _changed_config(run_dir: str, args):
     from hfojax.runner import read_config
 
     config, _, _ = read_config(run_dir)
-    if not (args.set or args.config or args.agent or args.preset):
-        return config
+    if args.preset and args.preset != config.preset:
+        raise CliError(f"--preset {args.preset}: {run_dir} keeps its preset ({config.preset}); "
+                       f"change its fields with --set")
+    if args.agent and args.agent != config.agent:  # the agent's own fields with its name
+        config = for_agent(config, args.agent)
     base = {k: v for k, v in dataclasses.asdict(config).items() if k not in ("agent", "preset")}
-    return make_config(args.preset or config.preset, args.agent or config.agent,
-                       **_overrides_from(args, base))
+    return make_config(config.preset, config.agent, **_overrides_from(args, base))
 
 
 def cmd_train(args) -> int:

@@ -253,8 +253,8 @@ def reproduce(preset: str, out: str, rounds: int = 5, episodes: int = 1000,
         require_int(name, value, 1)  # before anything is written
     overrides = require_overrides(overrides or {})
     select_devices(devices)  # here, not in each worker
-    os.makedirs(out, exist_ok=True)
     configs = {a: make_config(preset, a, **overrides) for a in agents}
+    os.makedirs(out, exist_ok=True)
     tasks = [dict(preset=preset, agent=a, overrides=overrides, run_dir=os.path.join(out, a),
                   rounds=rounds, devices=devices) for a in agents]
     by_agent = {t["agent"]: t for t in tasks}

@@ -222,6 +222,9 @@ def test_branch_continues_a_run_with_changed_learner_settings(trained, tmp_path)
     (["--set", "hidden=[32]"], "changes the training state's shapes"),
     (["--set", "train_iters=40"], "cannot be shorter"),
     (["--resume", "x"], "exclude each other"),
+    # another agent is its own fields too (it once changed only the name), or another preset
+    (["--agent", "ddpg"], "curiosity: True -> False; rmr: True -> False"),
+    (["--preset", "paper"], "keeps its preset (quick)"),
 ])
 def test_branch_refusals_are_one_line(trained, tmp_path, capsys, extra, needle):
     out = str(tmp_path / "b")

@@ -80,6 +80,7 @@ def test_reproduce_refuses_a_run_directory_of_another_config(how, reproduced, tm
     (["--set", 'agent="ddpg"'], "agent is chosen on its own"),
     (["--set", 'preset="paper"'], "preset is chosen on its own"),
     (["--devices", "99"], "--devices 99: must be in [1, "),  # before any worker starts
+    (["--set", "gamma=2"], "Config.gamma = 2"),
 ])
 def test_reproduce_refuses_bad_arguments_in_one_line_before_writing(argv, needle, tmp_path,
                                                                     capsys):
