@@ -92,6 +92,8 @@ def cmd_train(args) -> int:
     starts = [f"--{n}" for n in ("resume", "branch", "from_fifo_prefix") if getattr(args, n)]
     if len(starts) > 1:
         raise CliError(f"{' and '.join(starts)} exclude each other")
+    if args.keep_fifo_prefix and (args.branch or args.from_fifo_prefix):
+        raise CliError("--keep-fifo-prefix is for a run from iteration 0 (or its --resume)")
     if args.resume:  # Run refuses every change but train_iters
         _, seeds, seed = read_config(args.resume)
         return Run(_changed_config(args.resume, args), args.resume, seeds, seed,

@@ -131,7 +131,8 @@ def test_the_train_command_keeps_a_fifo_prefix_and_starts_ce_there(tmp_path, cap
     assert read_fifo_prefix(rmr)["final"]
     for extra, needle in ((["--set", "gamma=0.98"], "no --set"),
                           (["--agent", "ddpg"], "other --agent"),
-                          (["--resume", rmr], "exclude each other")):
+                          (["--resume", rmr], "exclude each other"),
+                          (["--keep-fifo-prefix"], "for a run from iteration 0")):
         assert cli.main(["train", "--from-fifo-prefix", rmr, "--out", ce, *extra]) == 2
         err = capsys.readouterr().err.strip()
         assert needle in err and len(err.splitlines()) == 1
