@@ -94,6 +94,9 @@ def cmd_train(args) -> int:
         raise CliError(f"{' and '.join(starts)} exclude each other")
     if args.keep_fifo_prefix and (args.branch or args.from_fifo_prefix):
         raise CliError("--keep-fifo-prefix is for a run from iteration 0 (or its --resume)")
+    if starts and (args.seeds is not None or args.seed is not None):
+        raise CliError(f"{starts[0]} takes the seeds of the run it starts from: no --seeds "
+                       f"or --seed")
     if args.resume:  # Run refuses every change but train_iters
         _, seeds, seed = read_config(args.resume)
         return Run(_changed_config(args.resume, args), args.resume, seeds, seed,
@@ -120,9 +123,10 @@ def cmd_train(args) -> int:
     config = _config_from(args)
     if holds_run(args.out):
         raise CliError(f"{args.out} already holds a run; use --resume {args.out} or another --out")
-    run = Run(config, args.out, args.seeds, args.seed, args.devices,  # checks --devices
+    seeds, seed = args.seeds or 1, args.seed or 0
+    run = Run(config, args.out, seeds, seed, args.devices,  # checks --devices
               keep_fifo_prefix=args.keep_fifo_prefix)
-    print(f"training {args.seeds} seed(s) of {config.agent} ({config.preset}) into {args.out}")
+    print(f"training {seeds} seed(s) of {config.agent} ({config.preset}) into {args.out}")
     return run.train()
 
 
@@ -221,9 +225,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("train", help="train N seeds in one vmapped program, in chunks")
     config_args(p, defaults=False)
-    p.add_argument("--seeds", type=_positive, default=1, help="seeds trained at once, vmapped")
-    p.add_argument("--seed", type=int, default=0,
-                   help="base random seed: seed i of N trains from split(PRNGKey(SEED), N)[i], "
+    p.add_argument("--seeds", type=_positive, help="seeds trained at once, vmapped (default 1)")
+    p.add_argument("--seed", type=int,
+                   help="base random seed (default 0): seed i of N trains from split(PRNGKey(SEED), N)[i], "
                         "so --seeds 2 shares the first 2 keys of --seeds 5 (reproduce's rounds: "
                         "--seed 0), and --seed 1 is not round 1")
     p.add_argument("--out", metavar="DIR")

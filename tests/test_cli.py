@@ -225,6 +225,7 @@ def test_branch_continues_a_run_with_changed_learner_settings(trained, tmp_path)
     # another agent is its own fields too (it once changed only the name), or another preset
     (["--agent", "ddpg"], "curiosity: True -> False; rmr: True -> False"),
     (["--preset", "paper"], "keeps its preset (quick)"),
+    (["--seeds", "3"], "takes the seeds of the run it starts from"),  # once ignored
 ])
 def test_branch_refusals_are_one_line(trained, tmp_path, capsys, extra, needle):
     out = str(tmp_path / "b")
