@@ -298,11 +298,9 @@ def make_config(preset: str = "quick", agent: str = "ce-rmr", **overrides: Any) 
 def for_agent(config: Config, agent: str) -> Config:
     """`config` for another agent: its preset and fields, but those the agent sets
     (`AGENTS`), e.g. DDPG + CE of a DDPG + CE + RMR run's config."""
-    if agent not in AGENTS:
-        raise InputError(f"unknown agent {agent!r}: choose one of {sorted(AGENTS)}")
     values = {k: v for k, v in dataclasses.asdict(config).items()
-              if k not in ("preset", "agent", *AGENTS[agent])}
-    return make_config(config.preset, agent, **values)
+              if k not in ("preset", "agent", *AGENTS.get(agent, {}))}
+    return make_config(config.preset, agent, **values)  # refuses an unknown agent
 
 
 def from_dict(values: dict[str, Any]) -> Config:

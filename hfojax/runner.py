@@ -592,8 +592,7 @@ def fifo_prefix_reach(prefix: dict, config: Config) -> int:
         return prefix["iteration"]
     limit = prefix["limit"]
     if limit is None:
-        limit = prefix["iteration"] + replay.first_examination(config.replay_capacity,
-                                                               config.n_envs)
+        limit = fifo_prefix_limit(config, [prefix["iteration"]])
     reach = min(limit - limit % config.chunk_iters, config.train_iters)
     return max(prefix["iteration"], reach)
 
