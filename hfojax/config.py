@@ -84,6 +84,10 @@ class Config:
     # Not in the paper: advantage learning for the exploiter's critic (Bellemare et al. 2016),
     # y - alpha (Q'(s, mu'(s)) - Q'(s, a)), to widen its action gap; 0: off (hfojax.ddpg)
     advantage_alpha: float = 0.0
+    # Not in the paper: the exploiter's critic target is at least a memory's return where it
+    # scored, y = max(y, R) for R > 0 (lower-bound Q: He et al. 2017; Oh et al. 2018), so one
+    # goal episode's value reaches its first step at once (hfojax.ddpg); false: off
+    return_bound: bool = False
     predictor_lr: float = 1e-3  # [R]
     # Not in the paper: predictor Adam steps per update round, the first on the DDPGs' batch,
     # each other on a batch of its own (hfojax.train), for the predictor to learn the turn's
@@ -260,7 +264,7 @@ def _check(cfg: Config) -> Config:
         fail("n_envs", f"must be <= replay_capacity ({cfg.replay_capacity})")
     for name in ("curiosity", "rmr", "scripted_explorer", "noise", "terminal_on_timeout",
                  "predict_delta", "normalized_actions", "explorer_random", "intrinsic_fresh",
-                 "explorer_episodic", "twin_critics"):
+                 "explorer_episodic", "twin_critics", "return_bound"):
         if not isinstance(getattr(cfg, name), bool):
             fail(name, "must be true or false")
     return cfg

@@ -51,6 +51,10 @@ class DDPGHyper:
     advantage_alpha: not in the paper: advantage learning (Bellemare et al. 2016, "Increasing
       the action gap", eq. 5), y - alpha (V'(s) - Q'(s, a)) with V'(s) = Q'(s, mu'(s)); it
       widens the gap between the greedy action and the others by 1 / (1 - alpha). 0: off.
+    return_bound: not in the paper: where a memory's Monte Carlo return is positive, the
+      target is at least that return, y = max(y, R), as that action's return was seen
+      (lower-bound Q learning: He et al. 2017, "optimality tightening"; Oh et al. 2018,
+      self-imitation learning, eq. 1). Where R = 0, as before any goal, nothing changes.
     """
 
     lr_actor: float = 1e-3
@@ -63,6 +67,7 @@ class DDPGHyper:
     beta: float = 0.2
     twin_critics: bool = False
     advantage_alpha: float = 0.0
+    return_bound: bool = False
 
 
 @flax.struct.dataclass
@@ -222,7 +227,8 @@ def critic_step(
     y is the mixed target (Hausknecht & Stone 2016b) with Q'(s', mu'(s'))
     from the target actor and target critic (twins: the smaller of the two;
     MP-DQN: max_k Q'_k(s', x'(s')), Bester et al. 2019), less
-    alpha (V'(s) - Q'(s, a)) with ``hyper.advantage_alpha`` (Bellemare et al. 2016).
+    alpha (V'(s) - Q'(s, a)) with ``hyper.advantage_alpha`` (Bellemare et al. 2016),
+    and with ``hyper.return_bound`` at least R where R > 0 (He et al. 2017).
     ``batch``: ``obs`` [B, S], ``action`` [B, A], ``next_obs`` [B, S],
     ``terminal`` [B] float (1 = do not bootstrap); ``reward`` and
     ``mc_return`` [B].
@@ -256,6 +262,8 @@ def critic_step(
     y = mixed_target(reward, mc_return, terminal, value[:obs.shape[0]], hyper.gamma, hyper.beta)
     if alpha > 0.0:
         y = y - alpha * (value[obs.shape[0]:] - target_q(obs, action))
+    if hyper.return_bound:
+        y = jnp.where(mc_return > 0.0, jnp.maximum(y, mc_return), y)
     y = jax.lax.stop_gradient(y)
 
     def loss_fn(params):

@@ -130,7 +130,8 @@ class Trainer:
                                     adam_b1=c.adam_b1, adam_b2=c.adam_b2, clip_norm=c.clip_norm,
                                     tau=c.tau, gamma=c.gamma, beta=c.beta,
                                     twin_critics=c.twin_critics,
-                                    advantage_alpha=c.advantage_alpha)
+                                    advantage_alpha=c.advantage_alpha,
+                                    return_bound=c.return_bound)
         self.pred_hyper = curiosity.PredictorHyper(lr=c.predictor_lr, clip_norm=c.clip_norm)
         self.lo, self.hi = actions.bounds(c.n_kinds, c.dash_power_min)
         if c.normalized_actions:
@@ -143,10 +144,12 @@ class Trainer:
                                self.window + math.ceil(c.batch_size / c.n_envs))
         self._agent_update = partial(ddpg.update, actor=self.nets.actor, critic=self.nets.critic,
                                      hyper=self.hyper)
-        # Advantage learning is the exploiter's. A non-episodic intrinsic return runs across
-        # episodes, so it has no Monte Carlo return to mix in: that explorer's target is pure TD.
+        # Advantage learning and the return bound are the exploiter's. A non-episodic
+        # intrinsic return runs across episodes, so it has no Monte Carlo return to mix in:
+        # that explorer's target is pure TD.
         self._explorer_update = partial(self._agent_update, hyper=dataclasses.replace(
-            self.hyper, advantage_alpha=0.0, beta=self.hyper.beta if c.explorer_episodic else 0.0))
+            self.hyper, advantage_alpha=0.0, return_bound=False,
+            beta=self.hyper.beta if c.explorer_episodic else 0.0))
         self._predictor_update = partial(curiosity.predictor_update, predictor=self.nets.predictor,
                                          hyper=self.pred_hyper)
 

@@ -319,3 +319,29 @@ def test_advantage_learning_target_hand_computed(actor, critic):
     _, m0 = jax.jit(functools.partial(ddpg.critic_step, actor=actor, critic=critic,
                                       hyper=HYPER))(state, batch, reward, mc)
     assert not np.isclose(m0["critic_loss"], m["critic_loss"])
+
+
+def test_return_bound_lifts_the_target_to_a_positive_return_only():
+    # y = max(y, R) where R > 0 (He et al. 2017); R <= 0 leaves the target as it was, so a
+    # run with no goal yet computes what it computes without the bound.
+    hyper = dataclasses.replace(HYPER, return_bound=True)
+    state = _init(jax.random.PRNGKey(0))
+    batch, reward, _ = _batch(jax.random.PRNGKey(1))
+    mc = jnp.where(jnp.arange(B) % 2 == 0, 1e3, -1e3)  # far above / below any y here
+    target = ddpg.policy_params(state.replace(actor_params=state.target_actor_params,
+                                              critic_params=state.target_critic_params),
+                                critic=CRITIC, hyper=HYPER)
+    next_q = CRITIC.apply(state.target_critic_params, batch["next_obs"],
+                          ddpg.policy(target, batch["next_obs"], actor=ACTOR, critic=CRITIC))
+    y = ddpg.mixed_target(reward, mc, batch["terminal"], next_q, HYPER.gamma, HYPER.beta)
+    y = jnp.where(mc > 0, jnp.maximum(y, mc), y)
+    q = CRITIC.apply(state.critic_params, batch["obs"], batch["action"])
+
+    def loss(h, mc_return):
+        step = jax.jit(functools.partial(ddpg.critic_step, actor=ACTOR, critic=CRITIC, hyper=h))
+        return step(state, batch, reward, mc_return)[1]["critic_loss"]
+
+    np.testing.assert_allclose(loss(hyper, mc), jnp.mean(jnp.square(q - y)), rtol=1e-5)
+    assert bool(jnp.all(y[::2] == 1e3))
+    failed = jnp.minimum(mc, 0.0)
+    assert float(loss(hyper, failed)) == float(loss(HYPER, failed))

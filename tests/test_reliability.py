@@ -328,6 +328,7 @@ def no_training(monkeypatch):
     ({"hidden": [True, 64]}, "Config.hidden = (True, 64): must be a non-empty tuple of positive"),
     ({"advantage_alpha": 1.0}, "Config.advantage_alpha = 1.0: must be in [0, 1)"),
     ({"explorer_extrinsic": -1}, "Config.explorer_extrinsic = -1: must be a finite number >= 0"),
+    ({"return_bound": 1}, "Config.return_bound = 1: must be true or false"),
     ({"scripted_explorer": True}, "Config.scripted_explorer = True: needs curiosity = false"),
     ({"explorer_choice": "game"},
      "Config.explorer_choice = 'game': must be one of ['step', 'episode']"),

@@ -229,16 +229,18 @@ def test_non_episodic_explorer_bootstraps_through_episode_ends():
 
 
 def test_advantage_learning_is_the_exploiters_and_the_explorer_is_paid_extrinsic():
-    """advantage_alpha reaches the exploiter's update only; explorer_extrinsic = w pays
-    the explorer r_int + w r, with the Monte Carlo return R_int + w R."""
+    """advantage_alpha and return_bound reach the exploiter's update only;
+    explorer_extrinsic = w pays the explorer r_int + w r, with the Monte Carlo return
+    R_int + w R."""
     cfg = make_config("quick", "ce", **{**TINY, "reward_kind": REWARD_HAND_CRAFTED,
-                                        "advantage_alpha": 0.5, "explorer_extrinsic": 3.0})
+                                        "advantage_alpha": 0.5, "explorer_extrinsic": 3.0,
+                                        "return_bound": True})
     trainer, state, batch, (exploiter, explorer) = _one_update_round(cfg)
     assert float(jnp.abs(batch["reward"]).sum()) > 0
     update = functools.partial(train_lib.ddpg.update, lo=trainer.lo, hi=trainer.hi,
                                actor=trainer.nets.actor, critic=trainer.nets.critic)
-    assert trainer.hyper.advantage_alpha == 0.5
-    plain = dataclasses.replace(trainer.hyper, advantage_alpha=0.0)
+    assert trainer.hyper.advantage_alpha == 0.5 and trainer.hyper.return_bound
+    plain = dataclasses.replace(trainer.hyper, advantage_alpha=0.0, return_bound=False)
     expected = {
         "exploiter": update(state.exploiter, batch, batch["reward"], batch["mc_return"],
                             hyper=trainer.hyper)[0],
