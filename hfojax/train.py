@@ -126,12 +126,9 @@ class Trainer:
         self.params = env_params(c)
         self.state_dim, self.action_dim = self.env.observation_dim, self.env.action_dim
         self.nets = make_nets(c, self.action_dim, self.state_dim)
-        self.hyper = ddpg.DDPGHyper(lr_actor=c.lr_actor, lr_critic=c.lr_critic,
-                                    adam_b1=c.adam_b1, adam_b2=c.adam_b2, clip_norm=c.clip_norm,
-                                    tau=c.tau, gamma=c.gamma, beta=c.beta,
-                                    twin_critics=c.twin_critics,
-                                    advantage_alpha=c.advantage_alpha,
-                                    return_bound=c.return_bound)
+        # Each DDPGHyper field is the Config field of its name.
+        self.hyper = ddpg.DDPGHyper(**{f.name: getattr(c, f.name)
+                                       for f in dataclasses.fields(ddpg.DDPGHyper)})
         self.pred_hyper = curiosity.PredictorHyper(lr=c.predictor_lr, clip_norm=c.clip_norm)
         self.lo, self.hi = actions.bounds(c.n_kinds, c.dash_power_min)
         if c.normalized_actions:

@@ -228,6 +228,15 @@ def test_non_episodic_explorer_bootstraps_through_episode_ends():
         np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-7)
 
 
+def test_trainer_reads_every_ddpg_hyperparameter_from_the_config():
+    chosen = dict(lr_actor=3e-4, lr_critic=2e-4, adam_b1=0.9, adam_b2=0.99, clip_norm=5.0,
+                  tau=1e-2, gamma=0.95, beta=0.5, twin_critics=True, advantage_alpha=0.3,
+                  return_bound=True)
+    assert set(chosen) == {f.name for f in dataclasses.fields(train_lib.ddpg.DDPGHyper)}
+    trainer = train_lib.Trainer(make_config("quick", "ce", **TINY, **chosen))
+    assert trainer.hyper == train_lib.ddpg.DDPGHyper(**chosen)
+
+
 def test_advantage_learning_is_the_exploiters_and_the_explorer_is_paid_extrinsic():
     """advantage_alpha and return_bound reach the exploiter's update only;
     explorer_extrinsic = w pays the explorer r_int + w r, with the Monte Carlo return
