@@ -214,7 +214,7 @@ def test_non_episodic_explorer_bootstraps_through_episode_ends():
     cfg = make_config("quick", "ce", **{**TINY, "explorer_episodic": False, "batch_size": 256})
     trainer, state, batch, (exploiter, explorer) = _one_update_round(cfg)
     assert float(batch["terminal"].sum()) > 0
-    hyper = train_lib.ddpg.DDPGHyper(**{**vars(trainer.hyper), "beta": 0.0})
+    hyper = dataclasses.replace(trainer.hyper, beta=0.0)
     expected, _ = train_lib.ddpg.update(
         state.explorer, {**batch, "terminal": jnp.zeros_like(batch["terminal"])},
         batch["intrinsic"], jnp.zeros_like(batch["intrinsic"]), trainer.lo, trainer.hi,
