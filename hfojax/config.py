@@ -88,6 +88,12 @@ class Config:
     # scored, y = max(y, R) for R > 0 (lower-bound Q: He et al. 2017; Oh et al. 2018), so one
     # goal episode's value reaches its first step at once (hfojax.ddpg); false: off
     return_bound: bool = False
+    # Not in the paper: this share of the exploiter's batch is drawn from the memories with a
+    # positive Monte Carlo return (with the binary reward: of episodes that scored), so a few
+    # goals weigh in every update; each such memory is the first of `positive_tries` uniform
+    # draws that has one, else the uniform draw stays (hfojax.replay.sample_positive); 0: off
+    positive_fraction: float = 0.0
+    positive_tries: int = 1024
     predictor_lr: float = 1e-3  # [R]
     # Not in the paper: predictor Adam steps per update round, the first on the DDPGs' batch,
     # each other on a batch of its own (hfojax.train), for the predictor to learn the turn's
@@ -134,6 +140,11 @@ class Config:
     def staging_window(self) -> int:
         """Delay-line length: the longest episode, frames_per_trial + 1 steps (hfojax.env)."""
         return self.frames_per_trial + 1
+
+    @property
+    def positive_batch(self) -> int:
+        """Memories of the exploiter's batch drawn from positive returns (positive_fraction)."""
+        return round(self.positive_fraction * self.batch_size)
 
     @property
     def update_to_data(self) -> float:
@@ -213,7 +224,7 @@ def _check(cfg: Config) -> Config:
         fail("activation", "must be leaky_relu, relu or tanh")
     positive_int = ("n_envs", "batch_size", "replay_capacity", "update_every", "train_iters",
                     "chunk_iters", "eval_episodes", "frames_per_trial", "untouched_time",
-                    "epsilon_anneal_updates", "predictor_updates")
+                    "epsilon_anneal_updates", "predictor_updates", "positive_tries")
     for name in positive_int:
         v = getattr(cfg, name)
         if not _is_int(v) or v < 1:
@@ -242,6 +253,12 @@ def _check(cfg: Config) -> Config:
         v = getattr(cfg, name)
         if not _is_number(v) or not math.isfinite(v):
             fail(name, "must be a finite number")
+    share = cfg.positive_fraction
+    if not _is_number(share) or not 0.0 <= share <= 1.0:
+        fail("positive_fraction", "must be in [0, 1]")
+    if share and cfg.positive_batch < 1:
+        fail("positive_fraction", f"must be 0 or give at least one memory of the batch "
+                                  f"(batch_size {cfg.batch_size})")
     alpha, w = cfg.advantage_alpha, cfg.explorer_extrinsic
     if not _is_number(alpha) or not 0.0 <= alpha < 1.0:
         fail("advantage_alpha", "must be in [0, 1)")

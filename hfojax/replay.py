@@ -17,7 +17,8 @@ are exactly slots ``[0, size)``, so ``sample`` draws uniform slot indices in
 ``[0, size)``. On an empty buffer ``sample`` returns copies of slot 0 (the
 zeros written by ``init``); only sample after a warm-up. ``add``, ``sample``
 (``batch_size`` static: ``jax.jit(buf.sample, static_argnums=2)``) and ``size``
-are jittable; ``contents`` (oldest first, numpy) is not. A batch larger than
+are jittable; ``contents`` (oldest first, numpy) is not. ``sample_positive`` draws from
+the memories with a positive return only, from the state of either buffer. A batch larger than
 ``capacity`` raises ``InputError`` (a ``ValueError``) at trace time.
 
 Return-based Memory Restoration (the paper, "Return-based Memory Restoration";
@@ -185,6 +186,23 @@ def _sample(state, key, batch_size):
     batch_size = require_int("batch_size", batch_size, 1)  # static: it is a shape
     idx = jax.random.randint(key, (batch_size,), 0, jnp.maximum(state.size, 1))
     return jax.tree.map(lambda s: s[idx], state.storage)
+
+
+def sample_positive(state, key: jax.Array, batch_size: int, tries: int):
+    """``batch_size`` items drawn uniformly from the stored memories whose return is > 0,
+    and ``found`` [batch_size] (bool). Each item is the first of ``tries`` uniform draws
+    from the buffer that has a positive return: uniform among those memories, as the
+    first success of independent uniform draws is. Where none of its draws has one
+    (probability ``(1 - p) ** tries`` for a share ``p`` of such memories), ``found`` is
+    False and the item is a draw of any return, not to be used. Jittable, with
+    ``batch_size`` and ``tries`` static; its cost does not grow with the capacity."""
+    batch_size = require_int("batch_size", batch_size, 1)
+    tries = require_int("tries", tries, 1)
+    draws = jax.random.randint(key, (batch_size, tries), 0, jnp.maximum(state.size, 1))
+    positive = _returns(state.storage)[draws] > 0
+    first = jnp.argmax(positive, axis=1)
+    idx = jnp.take_along_axis(draws, first[:, None], axis=1)[:, 0]
+    return jax.tree.map(lambda s: s[idx], state.storage), jnp.any(positive, axis=1)
 
 
 def _contents(state):

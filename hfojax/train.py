@@ -24,7 +24,8 @@ One iteration (`Trainer.iteration`), read top to bottom:
    explorer learns the intrinsic return of its episode [P][R], or, with
    `explorer_episodic=False`, a non-episodic one that bootstraps through
    episode ends (Burda et al. 2018, sec. 2.3): a goal then no longer ends the
-   explorer's stream of curiosity reward.
+   explorer's stream of curiosity reward. With `positive_fraction` (not in the
+   paper) part of the exploiter's batch comes from memories of positive return.
 
 Conditions 4 and 6 depend only on the iteration number, which is the same for
 every seed, so they stay real branches under `jax.vmap` (no copy of the replay).
@@ -230,11 +231,13 @@ class Trainer:
                                         c.epsilon_anneal_updates)
 
     def _update_round(self, agents, key):
-        """One exploiter, explorer and predictor update on one replay batch."""
+        """One exploiter, explorer and predictor update on one replay batch (the exploiter's
+        with `positive_fraction` of it from positive returns)."""
         c = self.config
         exploiter, explorer, predictor, replay_state = agents
         batch = self.buffer.sample(replay_state, key, c.batch_size)
-        exploiter, m = self._agent_update(exploiter, batch, batch["reward"], batch["mc_return"],
+        mine = self._with_positive(batch, replay_state, key) if c.positive_batch else batch
+        exploiter, m = self._agent_update(exploiter, mine, mine["reward"], mine["mc_return"],
                                           self.lo, self.hi)
         metrics = {"critic_loss": m["critic_loss"], "actor_loss": m["actor_loss"], "q": m["q"],
                    "finite": m["finite"]}
@@ -262,6 +265,19 @@ class Trainer:
                            explorer_actor_loss=me["actor_loss"], predictor_loss=pred_loss,
                            finite=finite)
         return (exploiter, explorer, predictor, replay_state), metrics
+
+    def _with_positive(self, batch, replay_state, key):
+        """`batch` with its first `Config.positive_batch` memories replaced, where one is
+        found, by memories of positive return (`replay.sample_positive`); its key folds from
+        the round's, so the batch is the one drawn without, and stays so while none is
+        stored."""
+        n = self.config.positive_batch
+        positive, found = replay.sample_positive(replay_state, jax.random.fold_in(key, 2), n,
+                                                 self.config.positive_tries)
+
+        def mix(b, p):
+            return b.at[:n].set(jnp.where(found.reshape((n,) + (1,) * (p.ndim - 1)), p, b[:n]))
+        return jax.tree.map(mix, batch, positive)
 
     def _more_predictor_updates(self, predictor, replay_state, key):
         """`predictor_updates - 1` more predictor steps, each on a fresh replay batch, and

@@ -122,6 +122,31 @@ def test_fifo_scan_and_vmap_over_three_states():
         assert stored_ids(buf, one) == ids[b].ravel()[-cap:].tolist()
 
 
+def test_sample_positive_is_uniform_over_positive_returns_of_either_buffer():
+    """Only stored memories of return > 0, each as often (chi-square); `found` False
+    where the buffer holds none; RMR's state samples alike."""
+    rets = np.where(np.arange(40) % 8 == 3, 1.0, 0.0)  # 5 positive of 40
+    for buf in (replay.make_fifo(32), replay.make_rmr(32)):
+        state = buf.init(EXAMPLE)
+        sample = jax.jit(replay.sample_positive, static_argnums=(2, 3))
+        _, found = sample(buf.add(state, batch(np.arange(8), np.zeros(8)), jax.random.key(0)),
+                          jax.random.key(1), 16, 64)
+        assert not np.any(found)
+        if isinstance(buf, replay.RmrBuffer):
+            state = buf.add(state, batch(np.arange(32), rets[:32]), jax.random.key(2))  # fills
+            positive = {3, 11, 19, 27}
+        else:  # wraps: ids 8 to 39 stored, the positive of ids 0 to 7 overwritten
+            state = buf.add(buf.add(state, batch(np.arange(8), rets[:8])),
+                            batch(np.arange(8, 40), rets[8:]))
+            positive = {11, 19, 27, 35}
+        items, found = sample(state, jax.random.key(3), 4000, 256)
+        assert np.all(found)  # (1 - 1/8) ** 256 < 1e-14 per item
+        counts = Counter(np.asarray(items["id"]).tolist())
+        assert set(counts) == positive
+        observed = np.array([counts[i] for i in sorted(positive)])
+        assert ((observed - 1000.0) ** 2 / 1000.0).sum() < 16.266  # 3 df, p = 0.001
+
+
 def test_fifo_rejects_batch_larger_than_capacity():
     buf = replay.make_fifo(3)
     with pytest.raises(ValueError, match="items"):

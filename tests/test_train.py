@@ -260,6 +260,38 @@ def test_advantage_learning_is_the_exploiters_and_the_explorer_is_paid_extrinsic
             np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-7)
 
 
+def test_positive_fraction_feeds_the_exploiter_positive_returns_only():
+    """positive_fraction: the exploiter's batch starts with Config.positive_batch
+    memories of positive return (stored ones), the rest is the round's batch; the
+    explorer keeps the round's batch; with none stored, the update is the plain one."""
+    cfg = make_config("quick", "ce", **{**TINY, "reward_kind": REWARD_HAND_CRAFTED,
+                                        "positive_fraction": 0.25})
+    trainer, state, batch, (exploiter, explorer) = _one_update_round(cfg)
+    assert cfg.positive_batch == 4
+    key = jax.random.PRNGKey(4)
+    mine = trainer._with_positive(batch, state.replay, key)
+    assert np.all(np.asarray(mine["mc_return"][:4]) > 0)
+    for a, b in zip(jax.tree.leaves(mine), jax.tree.leaves(batch)):
+        np.testing.assert_array_equal(a[4:], b[4:])
+    update = functools.partial(train_lib.ddpg.update, lo=trainer.lo, hi=trainer.hi,
+                               actor=trainer.nets.actor, critic=trainer.nets.critic)
+    want = update(state.exploiter, mine, mine["reward"], mine["mc_return"],
+                  hyper=trainer.hyper)[0]
+    plain = train_lib.Trainer(dataclasses.replace(cfg, positive_fraction=0.0))
+    agents = (state.exploiter, state.explorer, state.predictor, state.replay)
+    (_, plain_explorer, _, _), _ = plain._update_round(agents, key)
+    for got, expected in ((exploiter, want), (explorer, plain_explorer)):
+        for a, b in zip(jax.tree.leaves(got), jax.tree.leaves(expected)):
+            np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-7)
+    storage = state.replay.storage
+    none_stored = state.replay.replace(storage={
+        **storage, "mc_return": jnp.minimum(storage["mc_return"], 0.0)})
+    agents = agents[:3] + (none_stored,)
+    for a, b in zip(jax.tree.leaves(trainer._update_round(agents, key)),
+                    jax.tree.leaves(plain._update_round(agents, key))):
+        np.testing.assert_array_equal(a, b)
+
+
 def test_scripted_explorer_plays_the_scripted_agent_and_scores():
     # Epsilon is 1 during warm-up: every step is the scripted agent's, stored as played.
     from hfojax import actions, scripted
