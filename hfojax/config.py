@@ -91,7 +91,8 @@ class Config:
     # Not in the paper: this share of the exploiter's batch is drawn from the memories with a
     # positive Monte Carlo return (with the binary reward: of episodes that scored), so a few
     # goals weigh in every update; each such memory is the first of `positive_tries` uniform
-    # draws that has one, else the uniform draw stays (hfojax.replay.sample_positive); 0: off
+    # draws that has one, else the uniform draw stays (hfojax.replay.sample_positive); the
+    # exploiter's losses and q in metrics.csv are then those of the mixed batch; 0: off
     positive_fraction: float = 0.0
     positive_tries: int = 1024
     predictor_lr: float = 1e-3  # [R]

@@ -55,7 +55,7 @@ from hfojax.config import Config, from_dict
 from hfojax.errors import RunError, require_int
 from hfojax.params import REWARD_BINARY
 from hfojax.referee import GOAL
-from hfojax.train import Trainer, evaluate_seeds, seeds_rollout
+from hfojax.train import Trainer, evaluate_seeds, seeds_rollout, select_rows
 
 CONFIG, METRICS, CHECKPOINT, BEST = (
     "config.json", "metrics.csv", "checkpoint.msgpack", "best.msgpack")
@@ -369,10 +369,7 @@ class Run:
         success = (np.asarray(counts["outcomes"])[:, GOAL] / self.config.select_episodes
                    ).astype(np.float32)
         better = success >= best["success"]
-        keep = jnp.asarray(better)
-        actor_params = jax.tree.map(
-            lambda new, old: jnp.where(keep.reshape((-1,) + (1,) * (new.ndim - 1)), new, old),
-            current, best["actor_params"])
+        actor_params = select_rows(jnp.asarray(better), current, best["actor_params"])
         return _best(actor_params, np.where(better, success, best["success"]),
                      np.where(better, iteration, best["iteration"]), iteration), success
 

@@ -95,6 +95,13 @@ def scripted_actions(config: Config, obs):
     return flat
 
 
+def select_rows(mask, new, old):
+    """Per row of the leading axis, `new` where `mask` [N] else `old` (pytrees of one
+    structure)."""
+    return jax.tree.map(
+        lambda a, b: jnp.where(mask.reshape((-1,) + (1,) * (a.ndim - 1)), a, b), new, old)
+
+
 class Nets(NamedTuple):
     actor: Any
     critic: Any
@@ -274,10 +281,8 @@ class Trainer:
         n = self.config.positive_batch
         positive, found = replay.sample_positive(replay_state, jax.random.fold_in(key, 2), n,
                                                  self.config.positive_tries)
-
-        def mix(b, p):
-            return b.at[:n].set(jnp.where(found.reshape((n,) + (1,) * (p.ndim - 1)), p, b[:n]))
-        return jax.tree.map(mix, batch, positive)
+        head = select_rows(found, positive, jax.tree.map(lambda b: b[:n], batch))
+        return jax.tree.map(lambda b, h: b.at[:n].set(h), batch, head)
 
     def _more_predictor_updates(self, predictor, replay_state, key):
         """`predictor_updates - 1` more predictor steps, each on a fresh replay batch, and
