@@ -22,7 +22,8 @@ from flax import serialization
 
 from hfojax import serialize
 from hfojax.config import make_config
-from hfojax.runner import Run, atomic_write
+from hfojax.rundir import atomic_write
+from hfojax.runner import Run
 
 WAYS = {"flax to_bytes": serialization.to_bytes, "streamed": serialize.to_chunks}
 

@@ -21,7 +21,7 @@ import json
 import os
 
 from hfojax.reproduce import LABELS, PAPER_TABLE1, read_metrics
-from hfojax.runner import METRIC_COLUMNS, METRICS
+from hfojax.rundir import METRIC_COLUMNS, METRICS
 
 SELECTION = "select_success"
 CURVE_COLUMNS = tuple(c for c in METRIC_COLUMNS if c not in ("seed", "chunk", "iteration"))

@@ -74,7 +74,7 @@ def _config_from(args):
 
 def _changed_config(run_dir: str, args):
     """The config of the run in `run_dir` with this command's --set / --config changes."""
-    from hfojax.runner import read_config
+    from hfojax.rundir import read_config
 
     config, _, _ = read_config(run_dir)
     if args.preset and args.preset != config.preset:
@@ -87,7 +87,8 @@ def _changed_config(run_dir: str, args):
 
 
 def cmd_train(args) -> int:
-    from hfojax.runner import Run, branched_at, holds_run, read_config
+    from hfojax.rundir import branched_at, holds_run, read_config
+    from hfojax.runner import Run
 
     starts = [f"--{n}" for n in ("resume", "branch", "from_fifo_prefix") if getattr(args, n)]
     if len(starts) > 1:

@@ -29,10 +29,11 @@ import numpy as np
 
 from hfojax.config import make_config, require_overrides
 from hfojax.errors import REFUSALS, RunError, require_int
-from hfojax.runner import (CHECKPOINT, FIFO_PREFIX, METRICS, Run, branched_at, evaluate_run,
-                           fifo_prefix_pair, fifo_prefix_reach, fmt_time, holds_run, parse_time,
-                           read_fifo_prefix, read_metrics_rows, remove_fifo_prefix,
-                           run_platforms)
+from hfojax.fifo_prefix import (fifo_prefix_pair, fifo_prefix_reach, read_fifo_prefix,
+                                remove_fifo_prefix)
+from hfojax.rundir import (CHECKPOINT, FIFO_PREFIX, METRICS, branched_at, holds_run,
+                           read_metrics_rows, run_platforms)
+from hfojax.runner import Run, evaluate_run, fmt_time, parse_time
 from hfojax.sharding import select_devices
 
 # Table 1 of the paper: success rate of the 5 rounds, 1000 test episodes each.
@@ -368,7 +369,7 @@ def table_markdown(summary: dict) -> str:
     platforms = sorted({str(p) for r in summary["agents"].values()
                         for p in r["train_platforms"]})
     lines += ["", f"Trained on: {'; '.join(platforms)} (the CPU kind and JAX's version move "
-              "the numbers: runner.platform)."]
+              "the numbers: rundir.platform)."]
     for r in summary["agents"].values():
         if r.get("fifo_prefix_iterations"):
             lines += ["", f"{r['label']} started at iteration {r['fifo_prefix_iterations']} "

@@ -1,26 +1,5 @@
-"""Run directories: train N seeds in compiled chunks, write metrics and checkpoints.
+"""Train N seeds in compiled chunks into a run directory (its files: `hfojax.rundir`).
 
-A run directory holds
-  config.json   the Config (and hfojax's version); a resume refuses another one,
-                except a new train_iters (to train longer); a branch (`Run.branch`)
-                also records the run and iteration it started from, and its changes;
-                `platform` is where it was started (`platform()`), and a resume
-                elsewhere is noted in the log and appended to `platform_changes`,
-  metrics.csv   one row per chunk per seed, written after each chunk (wall_s: the
-                training's seconds since iteration 0, summed over resumes),
-  checkpoint.msgpack   the whole training state of every seed (replay included),
-                flax serialisation, written atomically (temp file, fsync, rename)
-                after the metrics of the same chunk,
-  best.msgpack  with `select_episodes` > 0: each seed's best exploiter actor so far,
-                its selection success and iteration, written (atomically) after
-                every chunk's selection episodes, before that chunk's checkpoint,
-  evaluation.json      written by `evaluate` (evaluation_best.json: `--model best`),
-  fifo_prefix.msgpack  with `keep_fifo_prefix` (an RMR run with the binary reward): the
-                checkpoint of the last chunk at which its replay was still FIFO's, hard-
-                linked, with fifo_prefix_best.msgpack and fifo_prefix.json (its iteration,
-                and `final` once no later chunk can be); a CE run starts there
-                (`Run.from_fifo_prefix`), as the two are one computation up to it;
-                `reproduce` then removes the two .msgpack (`remove_fifo_prefix`).
 A run stopped at any moment leaves the last complete checkpoint; on resume the
 metrics rows after it are dropped, so the run continues to the same numbers as
 an uninterrupted one (the chunk function is deterministic given its state).
@@ -32,14 +11,11 @@ flock on the directory, which the kernel drops when the process ends, however).
 from __future__ import annotations
 
 import contextlib
-import csv
 import dataclasses
 import fcntl
-import io
 import json
 import math
 import os
-import platform as pyplatform
 import re
 import signal
 import time
@@ -51,138 +27,20 @@ import numpy as np
 from flax import serialization
 
 from hfojax import __version__, replay, serialize, sharding
-from hfojax.config import Config, from_dict
+from hfojax.config import Config
 from hfojax.errors import RunError, require_int
-from hfojax.params import REWARD_BINARY
+from hfojax.fifo_prefix import (fifo_prefix_limit, fifo_prefix_pair, has_fifo_prefix,
+                                read_fifo_prefix)
 from hfojax.referee import GOAL
+from hfojax.rundir import (BEST, CHECKPOINT, CONFIG, EVALUATION, EXTENDABLE, FIFO_PREFIX,
+                           FIFO_PREFIX_BEST, FIFO_PREFIX_META, FORMAT_VERSION, KEPT_META, METRICS,
+                           append_metrics, atomic_write, config_diff, copy_file, link_file,
+                           parse_meta, platform, platforms, read_config, read_meta,
+                           read_metrics_rows, require_dir, require_no_run, run_platforms,
+                           write_metrics)
 from hfojax.train import Trainer, evaluate_seeds, seeds_rollout, select_rows
 
-CONFIG, METRICS, CHECKPOINT, BEST = (
-    "config.json", "metrics.csv", "checkpoint.msgpack", "best.msgpack")
-EVALUATION = {"last": "evaluation.json", "best": "evaluation_best.json"}
-FIFO_PREFIX, FIFO_PREFIX_BEST, FIFO_PREFIX_META = (
-    "fifo_prefix.msgpack", "fifo_prefix_best.msgpack", "fifo_prefix.json")
-FORMAT_VERSION = 1
-KEPT_META = ("branched_from", "platform", "platform_changes")  # kept when config.json is rewritten
-
 SELECT_STREAM = 0x5E1EC7  # folded into the base seed: selection keys apart from training's
-
-METRIC_COLUMNS = (
-    "seed", "chunk", "iteration", "env_steps", "episodes", "goals", "goal_rate", "outs",
-    "timeouts", "kicks", "mean_return", "mean_length", "epsilon", "critic_loss", "actor_loss", "q",
-    "explorer_critic_loss", "predictor_loss", "intrinsic_mean", "replay_size",
-    "replay_mean_return", "select_success", "first_goal_iteration", "wall_s")
-# The columns `_rows` writes as integers, which the readers parse with `int`.
-INTEGER_COLUMNS = frozenset((
-    "seed", "chunk", "iteration", "env_steps", "episodes", "goals", "outs", "timeouts",
-    "kicks", "replay_size", "first_goal_iteration"))
-
-
-def platform() -> str:
-    """Where the numbers are computed: JAX's backend and device kind; on a CPU, its kind
-    (`cpu_kind`) and the cores this process may use, which size XLA's thread pool; and
-    JAX's version. Each can change the numbers: the same checkpoint resumed on 1 and on
-    2 CPU cores parts within 1,000 iterations, and the same run on two AMD EPYCs, one with
-    AVX2 and one with AVX-512, parts before the first goal (RESULTS.md)."""
-    device = jax.devices()[0]
-    out = f"{device.platform}:{device.device_kind}"
-    if device.platform == "cpu":
-        cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") \
-            else os.cpu_count()
-        out += f":{cpu_kind()}:{cores} cores"
-    return f"{out}:jax {jax.__version__}"
-
-
-def cpu_kind(cpuinfo: str = "/proc/cpuinfo") -> str:
-    """The host CPU that XLA compiles for: on x86 its vendor, family, model and widest
-    vector instructions (`GenuineIntel family 6 model 85 avx512f`), read from Linux's
-    `cpuinfo`; elsewhere the machine's name (`aarch64`)."""
-    try:
-        with open(cpuinfo) as f:
-            first = f.read().split("\n\n")[0]
-    except OSError:
-        first = ""
-    fields = dict(line.split(":", 1) for line in first.splitlines() if ":" in line)
-    fields = {k.strip(): v.strip() for k, v in fields.items()}
-    if "vendor_id" not in fields:
-        return pyplatform.machine() or "unknown"
-    flags = fields.get("flags", "").split()
-    vector = next((v for v in ("avx512f", "avx2", "avx") if v in flags), "sse")
-    return (f"{fields['vendor_id']} family {fields.get('cpu family', '?')} "
-            f"model {fields.get('model', '?')} {vector}")
-
-
-def atomic_write(path: str, data) -> None:
-    """Write a file so a reader sees the old or the new content, never a part.
-    `data`: bytes, or an iterable of buffers written in order."""
-    tmp = f"{path}.tmp{os.getpid()}"
-    with open(tmp, "wb") as f:
-        for part in [data] if isinstance(data, bytes) else data:
-            f.write(part)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
-
-
-def read_config(run_dir: str) -> tuple[Config, int, int]:
-    """(config, seeds, base seed) of a run directory; RunError if it is not one."""
-    return _parse_meta(run_dir, _read_meta(run_dir))
-
-
-def run_platforms(run_dir: str) -> list:
-    """Where a run was trained (`_platforms` of its config.json)."""
-    return _platforms(_read_meta(run_dir))
-
-
-def _platforms(meta: dict) -> list:
-    """A branch's source's platforms up to the branch, the platform the run started on
-    (None for a run older than the record), then each one a resume moved it to; a
-    platform that follows itself is given once."""
-    platforms = (meta.get("branched_from", {}).get("platforms", []) + [meta.get("platform")]
-                 + [c["platform"] for c in meta.get("platform_changes", [])])
-    return [p for i, p in enumerate(platforms) if i == 0 or p != platforms[i - 1]]
-
-
-def _require_dir(run_dir: str) -> None:
-    if not os.path.isdir(run_dir):
-        raise RunError(f"no run directory {run_dir!r}")
-
-
-def _read_meta(run_dir: str) -> dict:
-    """config.json of a run directory as stored, its format checked; RunError if it is not one."""
-    path = os.path.join(run_dir, CONFIG)
-    _require_dir(run_dir)
-    try:
-        with open(path) as f:
-            meta = json.load(f)
-    except FileNotFoundError:
-        raise RunError(f"{run_dir!r} is not a run directory (no {CONFIG})") from None
-    except json.JSONDecodeError as exc:
-        raise RunError(f"{path} is not valid JSON ({exc})") from None
-    if not isinstance(meta, dict):
-        raise RunError(f"{path} is not a run's config (expected a JSON object)")
-    if meta.get("format_version") != FORMAT_VERSION:
-        raise RunError(f"{path} is from another hfojax version (format "
-                       f"{meta.get('format_version')!r}, this one reads {FORMAT_VERSION})")
-    return meta
-
-
-def _parse_meta(run_dir: str, meta: dict) -> tuple[Config, int, int]:
-    try:
-        return from_dict(meta["config"]), int(meta["seeds"]), int(meta["seed"])
-    except (KeyError, TypeError, ValueError) as exc:
-        raise RunError(f"{os.path.join(run_dir, CONFIG)}: bad config ({exc})") from None
-
-
-# A resumed run may be given more iterations: nothing but the loop's bound reads
-# train_iters, so the longer run equals an uninterrupted one of that length.
-EXTENDABLE = frozenset({"train_iters"})
-
-
-def config_diff(a: Config, b: Config, ignore=frozenset()) -> list[str]:
-    """'field: a -> b' for each field (not in `ignore`) where `b` differs from `a`."""
-    da, db = dataclasses.asdict(a), dataclasses.asdict(b)
-    return [f"{k}: {da[k]!r} -> {db[k]!r}" for k in da if da[k] != db[k] and k not in ignore]
 
 
 class Run:
@@ -191,7 +49,7 @@ class Run:
     def __init__(self, config: Config, run_dir: str, seeds: int, seed: int = 0, devices=1,
                  keep_fifo_prefix: bool = False):
         self.config, self.run_dir = config, run_dir
-        if keep_fifo_prefix and not _has_fifo_prefix(config):
+        if keep_fifo_prefix and not has_fifo_prefix(config):
             raise RunError("keep_fifo_prefix: only an RMR run with the binary reward has a "
                            "FIFO prefix (its memories return 0 until the first goal)")
         self.keep_fifo_prefix = keep_fifo_prefix
@@ -244,7 +102,7 @@ class Run:
         """On a resume: whether this platform differs from the run's latest (then noted in
         the log and appended to meta's `platform_changes`). A run whose config.json
         predates the record is not checked."""
-        latest = _platforms(meta)[-1]
+        latest = platforms(meta)[-1]
         now = platform()
         if latest in (None, now):
             return False
@@ -257,8 +115,8 @@ class Run:
     def check_resumable(self) -> tuple[Config, dict]:
         """The stored config and config.json as stored; RunError unless the run directory
         holds this config, seeds and base seed. Only `train_iters` may differ (EXTENDABLE)."""
-        meta = _read_meta(self.run_dir)
-        stored, seeds, seed = _parse_meta(self.run_dir, meta)
+        meta = read_meta(self.run_dir)
+        stored, seeds, seed = parse_meta(self.run_dir, meta)
         diff = config_diff(stored, self.config, ignore=EXTENDABLE)
         if (seeds, seed) != (self.seeds, self.seed):
             diff.append(f"seeds, seed: {seeds}, {seed} -> {self.seeds}, {self.seed}")
@@ -276,7 +134,7 @@ class Run:
         to the numbers of the source run."""
         source = cls.open(source_dir)
         run = cls(config, run_dir, source.seeds, source.seed, devices)
-        _require_no_run(run_dir)
+        require_no_run(run_dir)
         changes = config_diff(source.config, config)
         if _layout(source.state_shapes()) != _layout(run.state_shapes()):
             raise RunError(f"branch of {source_dir}: {'; '.join(changes)} changes the training "
@@ -290,7 +148,7 @@ class Run:
             [BEST] if config.select_episodes and source.config.select_episodes else [])
         for name in kept:
             if os.path.exists(os.path.join(source_dir, name)):
-                _copy(os.path.join(source_dir, name), os.path.join(run_dir, name))
+                copy_file(os.path.join(source_dir, name), os.path.join(run_dir, name))
         run._branched(source_dir, it, changes)
         return run
 
@@ -311,13 +169,13 @@ class Run:
         if not os.path.exists(os.path.join(source_dir, FIFO_PREFIX)):
             raise RunError(f"{source_dir} has no {FIFO_PREFIX} (train it with keep_fifo_prefix)")
         run = cls(config, run_dir, source.seeds, source.seed, devices)
-        _require_no_run(run_dir)
+        require_no_run(run_dir)
         state, it, first_goal = source.load(FIFO_PREFIX)
         os.makedirs(run_dir, exist_ok=True)
         run.save(state.replace(replay=replay.as_fifo(state.replay)), it, first_goal)
         if config.select_episodes and os.path.exists(os.path.join(source_dir, FIFO_PREFIX_BEST)):
-            _copy(os.path.join(source_dir, FIFO_PREFIX_BEST), os.path.join(run_dir, BEST))
-        _copy(os.path.join(source_dir, METRICS), os.path.join(run_dir, METRICS))
+            copy_file(os.path.join(source_dir, FIFO_PREFIX_BEST), os.path.join(run_dir, BEST))
+        copy_file(os.path.join(source_dir, METRICS), os.path.join(run_dir, METRICS))
         run._branched(source_dir, it, changes + ["the FIFO prefix of RMR"])
         return run
 
@@ -340,7 +198,7 @@ class Run:
         if iteration <= limit:
             for name, link in ((BEST, FIFO_PREFIX_BEST), (CHECKPOINT, FIFO_PREFIX)):
                 if os.path.exists(os.path.join(self.run_dir, name)):
-                    _link(os.path.join(self.run_dir, name), os.path.join(self.run_dir, link))
+                    link_file(os.path.join(self.run_dir, name), os.path.join(self.run_dir, link))
             prefix["iteration"] = iteration
         prefix["limit"] = None if math.isinf(limit) else int(limit)
         prefix["final"] = (iteration >= c.train_iters
@@ -442,30 +300,15 @@ class Run:
         if not os.path.exists(path):
             return []
         rows = [r for r in read_metrics_rows(path) if int(r["iteration"]) <= iteration]
-        out = io.StringIO()
-        writer = csv.DictWriter(out, METRIC_COLUMNS)
-        writer.writeheader()
-        writer.writerows(rows)
-        atomic_write(path, out.getvalue().encode())
+        write_metrics(path, rows)
         return rows
-
-    def append_metrics(self, rows: list[dict]) -> None:
-        path = os.path.join(self.run_dir, METRICS)
-        new = not os.path.exists(path)
-        with open(path, "a", newline="") as f:
-            writer = csv.DictWriter(f, METRIC_COLUMNS)
-            if new:
-                writer.writeheader()
-            writer.writerows(rows)
-            f.flush()
-            os.fsync(f.fileno())
 
     # --- the loop -------------------------------------------------------------
     @contextlib.contextmanager
     def exclusive(self):
         """Hold the run directory against a second trainer (a second `reproduce` into the
         same --out would append to the same metrics.csv): an flock on the directory."""
-        _require_dir(self.run_dir)
+        require_dir(self.run_dir)
         fd = os.open(self.run_dir, os.O_RDONLY)
         try:
             try:
@@ -540,7 +383,7 @@ class Run:
                 it += n
                 chunks += 1
                 total_episodes += sum(r["episodes"] for r in rows)
-                self.append_metrics(rows)
+                append_metrics(os.path.join(self.run_dir, METRICS), rows)
                 if best is not None:
                     self.save_best(best)
                 self.save(state, it, first_goal)
@@ -555,125 +398,6 @@ class Run:
         if stop["signal"] is not None:
             log(f"stopped at iteration {it}; resume with: hfojax train --resume {self.run_dir}")
         return 0
-
-
-def fifo_prefix_limit(config: Config, first_goal) -> float:
-    """The last iteration count at which an RMR run with the binary reward still holds
-    the FIFO replay (inf before any goal). Every memory before the first goal returns 0
-    and is forgotten when examined, as FIFO forgets; a goal at iteration g (the earliest
-    of the seeds') is staged, so its memories reach the replay from iteration g + 1 on and
-    are examined `replay.first_examination` iterations later at the soonest, after
-    iteration g + capacity // n_envs; the limit stops there, one iteration short."""
-    goals = np.asarray(first_goal)
-    goals = goals[goals >= 0]
-    if not goals.size:
-        return math.inf
-    return int(goals.min()) + replay.first_examination(config.replay_capacity, config.n_envs)
-
-
-def read_fifo_prefix(run_dir: str) -> dict:
-    """fifo_prefix.json: the prefix's iteration, whether it is final, and its limit
-    (`fifo_prefix_limit`, None before any goal); none yet: iteration 0."""
-    path = os.path.join(run_dir, FIFO_PREFIX_META)
-    if not os.path.exists(path):
-        return {"iteration": 0, "final": False, "limit": None}
-    with open(path) as f:
-        return {"limit": None, **json.load(f)}
-
-
-def fifo_prefix_reach(prefix: dict, config: Config) -> int:
-    """The iteration a FIFO prefix (`read_fifo_prefix`) of a run of `config` reaches at
-    the least: its own once final; else the last chunk's end within its limit, which a
-    goal in the next iteration would set where none has come."""
-    if prefix["final"]:
-        return prefix["iteration"]
-    limit = prefix["limit"]
-    if limit is None:
-        limit = fifo_prefix_limit(config, [prefix["iteration"]])
-    reach = min(limit - limit % config.chunk_iters, config.train_iters)
-    return max(prefix["iteration"], reach)
-
-
-def remove_fifo_prefix(run_dir: str) -> None:
-    """Remove the FIFO prefix's checkpoint and best model (a CE run has started from them;
-    once the checkpoint moves on, the prefix is a copy of its own: 1.5 GB at the `quick`
-    preset). fifo_prefix.json stays, the record of where the prefix was."""
-    for name in (FIFO_PREFIX, FIFO_PREFIX_BEST):
-        with contextlib.suppress(FileNotFoundError):
-            os.remove(os.path.join(run_dir, name))
-
-
-def _has_fifo_prefix(config: Config) -> bool:
-    """An RMR run with the binary reward: its memories return 0 until the first goal."""
-    return config.rmr and config.reward_kind == REWARD_BINARY
-
-
-def fifo_prefix_pair(source: Config, config: Config) -> bool:
-    """Whether a run of `config` can start at the FIFO prefix of a run of `source`
-    (`Run.from_fifo_prefix`): `source` has one, and `config` is it without RMR."""
-    changed = {f.name for f in dataclasses.fields(Config)
-               if getattr(source, f.name) != getattr(config, f.name)}
-    return _has_fifo_prefix(source) and not config.rmr and changed <= {"agent", "rmr"}
-
-
-def branched_at(run_dir: str) -> int:
-    """The iteration a branch started at (config.json's `branched_from`), else 0."""
-    return _read_meta(run_dir).get("branched_from", {}).get("iteration", 0)
-
-
-def holds_run(run_dir: str) -> bool:
-    """Whether `run_dir` holds (part of) a run: its config, metrics or checkpoint."""
-    return any(os.path.exists(os.path.join(run_dir, f)) for f in (CONFIG, METRICS, CHECKPOINT))
-
-
-def _require_no_run(run_dir: str) -> None:
-    if holds_run(run_dir):
-        raise RunError(f"{run_dir} already holds a run; branch into another directory")
-
-
-def _copy(source: str, target: str) -> None:
-    """`source`'s bytes into `target`, written atomically (`atomic_write`)."""
-    with open(source, "rb") as f:
-        atomic_write(target, iter(lambda: f.read(1 << 24), b""))
-
-
-def _link(source: str, target: str) -> None:
-    """`target` becomes a hard link of `source` (atomically: a temp link, then rename); the
-    checkpoint is replaced by rename, so the link keeps this chunk's file."""
-    tmp = f"{target}.tmp"
-    if os.path.exists(tmp):
-        os.remove(tmp)
-    os.link(source, tmp)
-    os.replace(tmp, target)
-
-
-def read_metrics_rows(path: str) -> list[dict]:
-    """The rows of a metrics.csv written whole: a torn one (a kill inside an append) is
-    dropped; a value that is not a number elsewhere is a RunError naming its line."""
-    with open(path, newline="") as f:
-        rows = list(csv.DictReader(f))
-    whole = [(line, r) for line, r in enumerate(rows, 2) if _complete(r)]
-    for line, row in whole:
-        for column in METRIC_COLUMNS:
-            value = row.get(column)
-            if value in (None, ""):
-                continue  # a metric this run does not have
-            integer = column in INTEGER_COLUMNS
-            try:
-                (int if integer else float)(value)
-            except ValueError:
-                raise RunError(f"{path}, line {line}: {column} = {value!r} is not "
-                               f"{'an integer' if integer else 'a number'}") from None
-    return [r for _, r in whole]
-
-
-def _complete(row: dict) -> bool:
-    """A metrics row written whole (a kill can tear the last one)."""
-    try:
-        return all(row.get(k) not in (None, "") for k in ("seed", "iteration", "wall_s")) and \
-            int(row["iteration"]) >= 0 and float(row["wall_s"]) >= 0
-    except ValueError:
-        return False
 
 
 def _best(actor_params, success, iteration, last_iteration) -> dict:

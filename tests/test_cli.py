@@ -7,8 +7,8 @@ from pathlib import Path
 
 import pytest
 
-from hfojax import cli, runner
-from hfojax.runner import BEST, CHECKPOINT, METRICS
+from hfojax import cli, rundir
+from hfojax.rundir import BEST, CHECKPOINT, METRICS
 from scripts import load_script
 from tiny_runs import TINY, metrics_without_wall_time, sets
 
@@ -43,16 +43,16 @@ def test_resume_continues_to_the_same_numbers(trained, tmp_path, capsys):
     config_path = os.path.join(trained, "config.json")
     with open(config_path) as f:
         meta = json.load(f)
-    assert meta["platform"] == runner.platform()
+    assert meta["platform"] == rundir.platform()
     with open(config_path, "w") as f:
         json.dump({**meta, "platform": "cpu:cpu:64 cores"}, f)
     assert cli.main(["train", "--resume", trained, "--set", "train_iters=120"]) == 0
     out = capsys.readouterr().out
-    assert f"ran on cpu:cpu:64 cores up to iteration 80; on {runner.platform()}" in out
+    assert f"ran on cpu:cpu:64 cores up to iteration 80; on {rundir.platform()}" in out
     with open(config_path) as f:
         meta = json.load(f)
     assert meta["platform"] == "cpu:cpu:64 cores" and meta["platform_changes"] == [
-        {"iteration": 80, "platform": runner.platform()}]
+        {"iteration": 80, "platform": rundir.platform()}]
     assert episodes_done(out) == full_episodes > 0
     assert metrics_without_wall_time(full) == metrics_without_wall_time(trained)
     with open(os.path.join(trained, METRICS)) as f:  # wall_s sums the resumed run's time

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from hfojax import cli, runner
+from hfojax import cli, rundir
 from hfojax.config import make_config
 from hfojax.reproduce import StudyClock
 from hfojax.runner import Run, fmt_time, parse_time
@@ -35,8 +35,8 @@ def test_reproduce_one_round(reproduced):
             Path(out, "ce-rmr", "metrics.csv").read_text().splitlines()[1:]]
     assert table["agents"]["ce-rmr"]["train_wall_s"] == max(wall) > 0
     # where each agent trained: the CPU kind and JAX's version move the numbers
-    assert table["agents"]["ce-rmr"]["train_platforms"] == [runner.platform()]
-    assert f"Trained on: {runner.platform()} (" in Path(out, "table1.md").read_text()
+    assert table["agents"]["ce-rmr"]["train_platforms"] == [rundir.platform()]
+    assert f"Trained on: {rundir.platform()} (" in Path(out, "table1.md").read_text()
     # no goal, so CE + RMR's replay stayed FIFO's: CE started at its end (tests/test_fifo_prefix.py)
     assert [table["agents"][a]["fifo_prefix_iterations"] for a in ("ce", "ce-rmr")] == [40, 0]
     assert table["agents"]["ce"]["success_rate"] == table["agents"]["ce-rmr"]["success_rate"]
@@ -44,7 +44,7 @@ def test_reproduce_one_round(reproduced):
             in Path(out, "table1.md").read_text())
     # CE holds the prefix's state now: CE + RMR's copy is gone, its record stays
     assert sorted(n for n in os.listdir(Path(out, "ce-rmr")) if n.startswith("fifo_prefix")) == [
-        runner.FIFO_PREFIX_META]
+        rundir.FIFO_PREFIX_META]
     for name in ("table1.md", "fig4_reward.png", "fig5_curiosity.png", "success_rate.png"):
         assert os.path.getsize(os.path.join(out, name)) > 0
 

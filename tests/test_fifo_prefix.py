@@ -1,5 +1,5 @@
 """CE + RMR's FIFO prefix: CE starts where RMR's replay stops being FIFO's, and goes on
-to the numbers it reaches alone (hfojax.runner, `reproduce`)."""
+to the numbers it reaches alone (hfojax.fifo_prefix, hfojax.runner, `reproduce`)."""
 
 import json
 import math
@@ -15,8 +15,10 @@ from hfojax import cli, reproduce
 from hfojax.config import make_config
 from hfojax.errors import RunError
 from hfojax.params import REWARD_HAND_CRAFTED
-from hfojax.runner import (CHECKPOINT, FIFO_PREFIX, Run, _platforms, atomic_write,
-                           fifo_prefix_limit, fifo_prefix_reach, platform, read_fifo_prefix, run_platforms)
+from hfojax.fifo_prefix import fifo_prefix_limit, fifo_prefix_reach, read_fifo_prefix
+from hfojax.rundir import (CHECKPOINT, FIFO_PREFIX, atomic_write, platform, platforms,
+                           run_platforms)
+from hfojax.runner import Run
 from tiny_runs import TINY, metrics_without_wall_time, sets
 
 TINY_80 = {**TINY, "hidden": (16,), "predictor_hidden": (16,), "train_iters": 80}
@@ -119,8 +121,8 @@ def test_reproduce_shares_the_prefix_only_where_ce_differs_from_ce_rmr_in_rmr_al
 def test_a_branch_was_trained_where_its_source_was_up_to_the_branch():
     meta = {"branched_from": {"platforms": ["A", "B"]}, "platform": "B",
             "platform_changes": [{"iteration": 9, "platform": "C"}]}
-    assert _platforms(meta) == ["A", "B", "C"]
-    assert _platforms({"platform": None}) == [None]  # older than the record
+    assert platforms(meta) == ["A", "B", "C"]
+    assert platforms({"platform": None}) == [None]  # older than the record
 
 
 def test_the_train_command_keeps_a_fifo_prefix_and_starts_ce_there(tmp_path, capsys):

@@ -24,14 +24,15 @@ import numpy as np
 import pytest
 from flax import serialization
 
-from hfojax import cli, ddpg, golden, runner
+from hfojax import cli, ddpg, golden, rundir
 from hfojax import train as train_lib
 from hfojax.config import make_config
 from hfojax.errors import InputError, RunError
 from hfojax.reproduce import read_metrics, reproduce
 from hfojax.referee import GOAL
-from hfojax.runner import (BEST, CHECKPOINT, CONFIG, LOSSES, METRIC_COLUMNS, METRICS, Run,
-                           evaluate_run, read_config)
+from hfojax.rundir import (BEST, CHECKPOINT, CONFIG, METRIC_COLUMNS, METRICS, append_metrics,
+                           read_config)
+from hfojax.runner import LOSSES, Run, evaluate_run
 from tiny_runs import TINY, sets
 
 LONG = {**TINY, "train_iters": 400, "chunk_iters": 40}
@@ -472,7 +473,7 @@ def saved_run(tmp_path_factory):
     run_dir = str(tmp_path_factory.mktemp("saved") / "run")
     run = Run(tiny_config("ddpg"), run_dir, 1)
     run.write_config()
-    run.append_metrics([{**{k: 0 for k in METRIC_COLUMNS}, "iteration": 40}])
+    append_metrics(os.path.join(run_dir, METRICS), [{**{k: 0 for k in METRIC_COLUMNS}, "iteration": 40}])
     run.save(run.fresh_state(), 40, np.full(1, -1, np.int64))
     return run_dir
 
@@ -744,10 +745,10 @@ def test_fewer_seeds_share_the_first_keys_of_more(tmp_path):
 ])
 def test_a_run_records_the_cpu_kind_that_moves_its_numbers(cpuinfo, kind, tmp_path):
     # AVX2 and AVX-512 hosts compute other numbers from the same run (RESULTS.md): a run's
-    # config.json names the kind (runner.platform); without x86's fields, the machine's name.
+    # config.json names the kind (rundir.platform); without x86's fields, the machine's name.
     path = tmp_path / "cpuinfo"
     if cpuinfo is not None:
         path.write_text(cpuinfo)
-    assert runner.cpu_kind(str(path)) == (kind or platform.machine())
-    assert runner.platform().endswith(f":{runner.cpu_kind()}:{len(os.sched_getaffinity(0))} "
+    assert rundir.cpu_kind(str(path)) == (kind or platform.machine())
+    assert rundir.platform().endswith(f":{rundir.cpu_kind()}:{len(os.sched_getaffinity(0))} "
                                       f"cores:jax {jax.__version__}")
