@@ -237,7 +237,8 @@ def build_parser() -> argparse.ArgumentParser:
                         "train it to N iterations")
     p.add_argument("--branch", metavar="DIR",
                    help="start a new run (--out) from DIR's last checkpoint, with --set changes "
-                        "that keep the training state's shapes (seeds from DIR)")
+                        "that keep the training state's shapes (seeds from DIR); --agent ce "
+                        "branches a ce-rmr run into FIFO replay of what its buffer holds")
     p.add_argument("--keep-fifo-prefix", action="store_true",
                    help="(an RMR run with the binary reward) keep the last checkpoint at which "
                         "its replay is still FIFO's, where --from-fifo-prefix starts CE")

@@ -131,20 +131,26 @@ class Run:
         (its state, best model and metrics rows) with `config`, the source's config with
         changes that keep the training state's shapes (a learner setting, not a network
         size). Train it with `train(resume=True)`. Without changes the branch continues
-        to the numbers of the source run."""
+        to the numbers of the source run. A branch of an RMR run without RMR (`--agent
+        ce`) goes on with the FIFO rule over what RMR's buffer holds (`replay.as_fifo`)."""
         source = cls.open(source_dir)
         run = cls(config, run_dir, source.seeds, source.seed, devices)
         require_no_run(run_dir)
         changes = config_diff(source.config, config)
-        if _layout(source.state_shapes()) != _layout(run.state_shapes()):
+        to_fifo = source.config.rmr and not config.rmr
+        shapes = jax.eval_shape(_replay_as_fifo, source.state_shapes()) if to_fifo \
+            else source.state_shapes()
+        if _layout(shapes) != _layout(run.state_shapes()):
             raise RunError(f"branch of {source_dir}: {'; '.join(changes)} changes the training "
                            f"state's shapes; a branch may change only fields that keep them")
-        _, it, _ = source.load()  # validates the checkpoint before anything is written
+        state, it, first_goal = source.load()  # validates it before anything is written
         if config.train_iters < it:
             raise RunError(f"Config.train_iters = {config.train_iters}: {source_dir} is at "
                            f"iteration {it}, a branch of it cannot be shorter")
         os.makedirs(run_dir, exist_ok=True)
-        kept = [CHECKPOINT, METRICS] + (
+        if to_fifo:
+            run.save(_replay_as_fifo(state), it, first_goal)
+        kept = [METRICS] + ([] if to_fifo else [CHECKPOINT]) + (
             [BEST] if config.select_episodes and source.config.select_episodes else [])
         for name in kept:
             if os.path.exists(os.path.join(source_dir, name)):
@@ -172,7 +178,7 @@ class Run:
         require_no_run(run_dir)
         state, it, first_goal = source.load(FIFO_PREFIX)
         os.makedirs(run_dir, exist_ok=True)
-        run.save(state.replace(replay=replay.as_fifo(state.replay)), it, first_goal)
+        run.save(_replay_as_fifo(state), it, first_goal)
         if config.select_episodes and os.path.exists(os.path.join(source_dir, FIFO_PREFIX_BEST)):
             copy_file(os.path.join(source_dir, FIFO_PREFIX_BEST), os.path.join(run_dir, BEST))
         copy_file(os.path.join(source_dir, METRICS), os.path.join(run_dir, METRICS))
@@ -422,6 +428,11 @@ def _upgrade_checkpoint(raw, target):
 def _zeros(shapes):
     """numpy zeros of a pytree of ShapeDtypeStructs (a restore target)."""
     return jax.tree.map(lambda s: np.zeros(s.shape, s.dtype), shapes)
+
+
+def _replay_as_fifo(state):
+    """A training state with its RMR buffer read as the FIFO one (`replay.as_fifo`)."""
+    return state.replace(replay=replay.as_fifo(state.replay))
 
 
 def _layout(shapes):

@@ -46,6 +46,13 @@ def test_ce_from_the_fifo_prefix_of_ce_rmr_goes_on_as_ce_alone(tmp_path):
     a, b = state_leaves(alone), state_leaves(ce)
     assert a.keys() == b.keys()
     assert all(np.array_equal(a[k], b[k]) for k in a)
+    # a branch of CE + RMR without RMR reads its buffer as FIFO's, so here, with no
+    # memory kept yet, it goes on as CE alone too
+    branch = str(tmp_path / "branch")
+    assert Run.branch(rmr, config("ce"), branch).train(resume=True) == 0
+    assert metrics_without_wall_time(branch) == metrics_without_wall_time(alone)
+    assert json.load(open(os.path.join(branch, "config.json")))["branched_from"]["changes"] \
+        == ["agent: 'ce-rmr' -> 'ce'", "rmr: True -> False"]
     # CE + RMR trained on to its end: the prefix is its last checkpoint, and final
     assert Run(config("ce-rmr"), rmr, 2, keep_fifo_prefix=True).train(resume=True) == 0
     assert read_fifo_prefix(rmr) == {"iteration": 80, "final": True, "limit": None}
