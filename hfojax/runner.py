@@ -137,10 +137,9 @@ class Run:
         run = cls(config, run_dir, source.seeds, source.seed, devices)
         require_no_run(run_dir)
         changes = config_diff(source.config, config)
-        to_fifo = source.config.rmr and not config.rmr
-        shapes = jax.eval_shape(_replay_as_fifo, source.state_shapes()) if to_fifo \
-            else source.state_shapes()
-        if _layout(shapes) != _layout(run.state_shapes()):
+        carried = _replay_as_fifo if source.config.rmr and not config.rmr else _unchanged
+        if _layout(jax.eval_shape(carried, source.state_shapes())) != \
+                _layout(run.state_shapes()):
             raise RunError(f"branch of {source_dir}: {'; '.join(changes)} changes the training "
                            f"state's shapes; a branch may change only fields that keep them")
         state, it, first_goal = source.load()  # validates it before anything is written
@@ -148,9 +147,8 @@ class Run:
             raise RunError(f"Config.train_iters = {config.train_iters}: {source_dir} is at "
                            f"iteration {it}, a branch of it cannot be shorter")
         os.makedirs(run_dir, exist_ok=True)
-        if to_fifo:
-            run.save(_replay_as_fifo(state), it, first_goal)
-        kept = [METRICS] + ([] if to_fifo else [CHECKPOINT]) + (
+        run.save(carried(state), it, first_goal)
+        kept = [METRICS] + (
             [BEST] if config.select_episodes and source.config.select_episodes else [])
         for name in kept:
             if os.path.exists(os.path.join(source_dir, name)):
@@ -428,6 +426,10 @@ def _upgrade_checkpoint(raw, target):
 def _zeros(shapes):
     """numpy zeros of a pytree of ShapeDtypeStructs (a restore target)."""
     return jax.tree.map(lambda s: np.zeros(s.shape, s.dtype), shapes)
+
+
+def _unchanged(state):
+    return state
 
 
 def _replay_as_fifo(state):

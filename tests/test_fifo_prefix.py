@@ -51,7 +51,7 @@ def test_ce_from_the_fifo_prefix_of_ce_rmr_goes_on_as_ce_alone(tmp_path):
     branch = str(tmp_path / "branch")
     assert Run.branch(rmr, config("ce"), branch).train(resume=True) == 0
     assert metrics_without_wall_time(branch) == metrics_without_wall_time(alone)
-    assert json.load(open(os.path.join(branch, "config.json")))["branched_from"]["changes"] \
+    assert json.loads(Path(branch, "config.json").read_text())["branched_from"]["changes"] \
         == ["agent: 'ce-rmr' -> 'ce'", "rmr: True -> False"]
     # CE + RMR trained on to its end: the prefix is its last checkpoint, and final
     assert Run(config("ce-rmr"), rmr, 2, keep_fifo_prefix=True).train(resume=True) == 0
