@@ -211,7 +211,7 @@ def test_branch_continues_a_run_with_changed_learner_settings(trained, tmp_path)
     meta = json.loads(Path(changed, "config.json").read_text())
     assert meta["config"]["advantage_alpha"] == 0.5 and meta["seeds"] == 2
     assert meta["branched_from"] == {"run": short, "iteration": 40, "changes": [
-        "advantage_alpha: 0.0 -> 0.5", "train_iters: 40 -> 80"]}
+        "advantage_alpha: 0.0 -> 0.5", "train_iters: 40 -> 80"], "platforms": [rundir.platform()]}
     # a longer resume of the branch keeps that record
     assert cli.main(["train", "--resume", changed, "--set", "train_iters=120"]) == 0
     assert json.loads(Path(changed, "config.json").read_text())["branched_from"] == \
