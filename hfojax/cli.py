@@ -93,6 +93,9 @@ def cmd_train(args) -> int:
     starts = [f"--{n}" for n in ("resume", "branch", "from_fifo_prefix") if getattr(args, n)]
     if len(starts) > 1:
         raise CliError(f"{' and '.join(starts)} exclude each other")
+    if args.networks_from and not args.branch:
+        raise CliError("--networks-from goes with --branch DIR (the run whose replay and "
+                       "episodes it keeps)")
     if args.keep_fifo_prefix and (args.branch or args.from_fifo_prefix):
         raise CliError("--keep-fifo-prefix is for a run from iteration 0 (or its --resume)")
     if starts and (args.seeds is not None or args.seed is not None):
@@ -106,7 +109,7 @@ def cmd_train(args) -> int:
         raise CliError("train needs --out DIR (or --resume DIR)")
     if args.branch:
         run = Run.branch(args.branch, _changed_config(args.branch, args), args.out,
-                         args.devices)
+                         args.devices, networks_from=args.networks_from)
         print(f"branched {args.branch} into {args.out}")
         return run.train(resume=True)
     if args.from_fifo_prefix:
@@ -239,6 +242,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="start a new run (--out) from DIR's last checkpoint, with --set changes "
                         "that keep the training state's shapes (seeds from DIR); --agent ce "
                         "branches a ce-rmr run into FIFO replay of what its buffer holds")
+    p.add_argument("--networks-from", metavar="RUN",
+                   help="(with --branch) the branch's exploiter, explorer, predictor and best "
+                        "model are RUN's, at the same iteration; its replay, episodes under "
+                        "way, epsilon and key are DIR's")
     p.add_argument("--keep-fifo-prefix", action="store_true",
                    help="(an RMR run with the binary reward) keep the last checkpoint at which "
                         "its replay is still FIFO's, where --from-fifo-prefix starts CE")

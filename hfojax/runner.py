@@ -126,13 +126,17 @@ class Run:
         return stored, meta
 
     @classmethod
-    def branch(cls, source_dir: str, config: Config, run_dir: str, devices=1) -> Run:
+    def branch(cls, source_dir: str, config: Config, run_dir: str, devices=1,
+               networks_from: str | None = None) -> Run:
         """A new run directory `run_dir` that starts from `source_dir`'s last checkpoint
         (its state, best model and metrics rows) with `config`, the source's config with
         changes that keep the training state's shapes (a learner setting, not a network
         size). Train it with `train(resume=True)`. Without changes the branch continues
         to the numbers of the source run. A branch of an RMR run without RMR (`--agent
-        ce`) goes on with the FIFO rule over what RMR's buffer holds (`replay.as_fifo`)."""
+        ce`) goes on with the FIFO rule over what RMR's buffer holds (`replay.as_fifo`).
+        With `networks_from`, the exploiter, explorer and predictor (parameters, targets,
+        optimiser states) and the best model are that run's, at the same iteration; the
+        replay, the episodes under way, epsilon and the key stay the source's."""
         source = cls.open(source_dir)
         run = cls(config, run_dir, source.seeds, source.seed, devices)
         require_no_run(run_dir)
@@ -146,15 +150,35 @@ class Run:
         if config.train_iters < it:
             raise RunError(f"Config.train_iters = {config.train_iters}: {source_dir} is at "
                            f"iteration {it}, a branch of it cannot be shorter")
+        state, best_from = carried(state), source
+        if networks_from:
+            best_from = cls.open(networks_from)
+            state = _with_networks(state, best_from.networks_at(it, run))
+            changes = changes + [f"networks from {networks_from}"]
         os.makedirs(run_dir, exist_ok=True)
-        run.save(carried(state), it, first_goal)
-        kept = [METRICS] + (
-            [BEST] if config.select_episodes and source.config.select_episodes else [])
-        for name in kept:
-            if os.path.exists(os.path.join(source_dir, name)):
-                copy_file(os.path.join(source_dir, name), os.path.join(run_dir, name))
+        run.save(state, it, first_goal)
+        kept = [(source_dir, METRICS)] + (
+            [(best_from.run_dir, BEST)] if config.select_episodes
+            and best_from.config.select_episodes else [])
+        for from_dir, name in kept:
+            if os.path.exists(os.path.join(from_dir, name)):
+                copy_file(os.path.join(from_dir, name), os.path.join(run_dir, name))
         run._branched(source_dir, it, changes)
         return run
+
+    def networks_at(self, iteration: int, run: Run):
+        """This run's networks (`_networks`) at its last checkpoint, for `run`'s state; RunError
+        unless that checkpoint is at `iteration` and the networks have `run`'s seeds and
+        shapes."""
+        if _layout(jax.eval_shape(_networks, self.state_shapes())) != \
+                _layout(jax.eval_shape(_networks, run.state_shapes())):
+            raise RunError(f"networks from {self.run_dir}: its seeds or networks differ in "
+                           f"shape from the branch's")
+        state, it, _ = self.load()
+        if it != iteration:
+            raise RunError(f"networks from {self.run_dir}: it is at iteration {it}, the "
+                           f"branch at {iteration}")
+        return _networks(state)
 
     @classmethod
     def from_fifo_prefix(cls, source_dir: str, config: Config, run_dir: str,
@@ -435,6 +459,17 @@ def _unchanged(state):
 def _replay_as_fifo(state):
     """A training state with its RMR buffer read as the FIFO one (`replay.as_fifo`)."""
     return state.replace(replay=replay.as_fifo(state.replay))
+
+
+def _networks(state):
+    """A training state's learners: (exploiter, explorer, predictor)."""
+    return state.exploiter, state.explorer, state.predictor
+
+
+def _with_networks(state, networks):
+    """`state` with the learners `networks` (`_networks`)."""
+    exploiter, explorer, predictor = networks
+    return state.replace(exploiter=exploiter, explorer=explorer, predictor=predictor)
 
 
 def _layout(shapes):

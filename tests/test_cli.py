@@ -244,6 +244,7 @@ def test_branch_into_a_run_directory_is_refused(trained, capsys):
     (["train", "--agent", "nope", "--out", "x"], "invalid choice"),
     (["evaluate", "/nonexistent/run"], "no run directory"),
     (["train", "--out", "x", "--set", "gamma=2"], "Config.gamma"),
+    (["train", "--out", "x", "--networks-from", "y"], "--networks-from goes with --branch"),
     (["train", "--out", "x", "--set", "no_such_field=1"], "unknown config field"),
 ])
 def test_bad_input_is_one_line_and_non_zero(argv, needle, capsys):

@@ -59,6 +59,28 @@ def test_ce_from_the_fifo_prefix_of_ce_rmr_goes_on_as_ce_alone(tmp_path):
     assert os.path.samefile(os.path.join(rmr, FIFO_PREFIX), os.path.join(rmr, CHECKPOINT))
 
 
+def test_a_branch_takes_its_networks_from_another_run_at_the_same_iteration(tmp_path):
+    # CE's replay and episodes under CE + RMR's networks (another seed, so they differ)
+    ce, rmr, swap = (str(tmp_path / d) for d in ("ce", "ce-rmr", "swap"))
+    assert Run(config("ce"), ce, 2).train(max_chunks=1) == 0
+    assert Run(config("ce-rmr"), rmr, 2, seed=1).train(max_chunks=1) == 0
+    run = Run.branch(ce, config("ce"), swap, networks_from=rmr)
+    world, learners, s = state_leaves(ce), state_leaves(rmr), state_leaves(swap)
+    assert s.keys() == world.keys()
+    networks = [k for k in s if k[0].key in ("exploiter", "explorer", "predictor")]
+    assert networks and not all(np.array_equal(world[k], learners[k]) for k in networks)
+    assert all(np.array_equal(s[k], learners[k] if k in networks else world[k]) for k in s)
+    assert json.loads(Path(swap, "config.json").read_text())["branched_from"]["changes"] \
+        == [f"networks from {rmr}"]
+    assert run.train(resume=True) == 0  # on to 80
+    with pytest.raises(RunError, match="it is at iteration 40, the branch at 80"):
+        Run.branch(swap, config("ce"), str(tmp_path / "late"), networks_from=rmr)
+    one_seed = str(tmp_path / "one-seed")
+    Run(config("ce"), one_seed, 1).write_config()  # its config alone: shapes come first
+    with pytest.raises(RunError, match="differ in shape"):
+        Run.branch(ce, config("ce"), str(tmp_path / "one"), networks_from=one_seed)
+
+
 def test_the_fifo_prefix_stops_before_a_goals_memory_can_be_examined(tmp_path):
     c = config("ce-rmr", train_iters=1000)  # replay 2,000 at 8 episodes: 250 iterations
     assert fifo_prefix_limit(c, [-1, -1]) == math.inf
