@@ -19,7 +19,7 @@ import json
 import os
 import sys
 
-from hfojax.config import (AGENTS, FIELDS, PRESETS, for_agent, make_config,
+from hfojax.config import (AGENTS, FIELDS, NETWORKS, PRESETS, for_agent, make_config,
                            require_overrides)
 
 
@@ -96,6 +96,8 @@ def cmd_train(args) -> int:
     if args.networks_from and not args.branch:
         raise CliError("--networks-from goes with --branch DIR (the run whose replay and "
                        "episodes it keeps)")
+    if args.networks and not args.networks_from:
+        raise CliError("--networks goes with --networks-from RUN (the run they come from)")
     if args.keep_fifo_prefix and (args.branch or args.from_fifo_prefix):
         raise CliError("--keep-fifo-prefix is for a run from iteration 0 (or its --resume)")
     if starts and (args.seeds is not None or args.seed is not None):
@@ -109,7 +111,8 @@ def cmd_train(args) -> int:
         raise CliError("train needs --out DIR (or --resume DIR)")
     if args.branch:
         run = Run.branch(args.branch, _changed_config(args.branch, args), args.out,
-                         args.devices, networks_from=args.networks_from)
+                         args.devices, networks_from=args.networks_from,
+                         networks=args.networks or NETWORKS)
         print(f"branched {args.branch} into {args.out}")
         return run.train(resume=True)
     if args.from_fifo_prefix:
@@ -246,6 +249,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="(with --branch) the branch's exploiter, explorer, predictor and best "
                         "model are RUN's, at the same iteration; its replay, episodes under "
                         "way, epsilon and key are DIR's")
+    p.add_argument("--networks", type=lambda text: tuple(text.split(",")), metavar="NAMES",
+                   help="(with --networks-from) only these of RUN's learners, comma-separated "
+                        f"({','.join(NETWORKS)}); the best model comes with the exploiter")
     p.add_argument("--keep-fifo-prefix", action="store_true",
                    help="(an RMR run with the binary reward) keep the last checkpoint at which "
                         "its replay is still FIFO's, where --from-fifo-prefix starts CE")

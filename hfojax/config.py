@@ -28,6 +28,7 @@ NOVELTIES = ("forward", "rnd", "icm")
 NOVELTY_FEATURES = tuple(features.NOVELTY_UNSCORED)
 LEARNERS = ("p-ddpg", "mp-dqn")
 EXPLORER_CHOICES = ("step", "episode")
+NETWORKS = ("exploiter", "explorer", "predictor")  # train.TrainState's learners
 
 
 @dataclasses.dataclass(frozen=True)

@@ -27,7 +27,7 @@ import numpy as np
 from flax import serialization
 
 from hfojax import __version__, replay, serialize, sharding
-from hfojax.config import Config
+from hfojax.config import NETWORKS, Config
 from hfojax.errors import RunError, require_int
 from hfojax.fifo_prefix import (fifo_prefix_limit, fifo_prefix_pair, has_fifo_prefix,
                                 read_fifo_prefix)
@@ -127,16 +127,21 @@ class Run:
 
     @classmethod
     def branch(cls, source_dir: str, config: Config, run_dir: str, devices=1,
-               networks_from: str | None = None) -> Run:
+               networks_from: str | None = None, networks: tuple[str, ...] = NETWORKS) -> Run:
         """A new run directory `run_dir` that starts from `source_dir`'s last checkpoint
         (its state, best model and metrics rows) with `config`, the source's config with
         changes that keep the training state's shapes (a learner setting, not a network
         size). Train it with `train(resume=True)`. Without changes the branch continues
         to the numbers of the source run. A branch of an RMR run without RMR (`--agent
         ce`) goes on with the FIFO rule over what RMR's buffer holds (`replay.as_fifo`).
-        With `networks_from`, the exploiter, explorer and predictor (parameters, targets,
-        optimiser states) and the best model are that run's, at the same iteration; the
-        replay, the episodes under way, epsilon and the key stay the source's."""
+        With `networks_from`, the learners named in `networks` (of `NETWORKS`: parameters,
+        targets, optimiser states), and the best model if the exploiter is one, are that
+        run's, at the same iteration; the replay, the episodes under way, epsilon, the key
+        and the other learners stay the source's."""
+        if not networks or len(set(networks)) != len(networks) or \
+                not set(networks) <= set(NETWORKS):
+            raise RunError(f"networks {','.join(networks) or '(none)'}: must be distinct "
+                           f"names of {','.join(NETWORKS)}")
         source = cls.open(source_dir)
         run = cls(config, run_dir, source.seeds, source.seed, devices)
         require_no_run(run_dir)
@@ -152,9 +157,10 @@ class Run:
                            f"iteration {it}, a branch of it cannot be shorter")
         state, best_from = carried(state), source
         if networks_from:
-            best_from = cls.open(networks_from)
-            state = _with_networks(state, best_from.networks_at(it, run))
-            changes = changes + [f"networks from {networks_from}"]
+            donor = cls.open(networks_from)
+            state = state.replace(**donor.networks_at(it, run, networks))
+            changes = changes + [f"{', '.join(networks)} from {networks_from}"]
+            best_from = donor if "exploiter" in networks else source
         os.makedirs(run_dir, exist_ok=True)
         run.save(state, it, first_goal)
         kept = [(source_dir, METRICS)] + (
@@ -166,19 +172,23 @@ class Run:
         run._branched(source_dir, it, changes)
         return run
 
-    def networks_at(self, iteration: int, run: Run):
-        """This run's networks (`_networks`) at its last checkpoint, for `run`'s state; RunError
-        unless that checkpoint is at `iteration` and the networks have `run`'s seeds and
-        shapes."""
-        if _layout(jax.eval_shape(_networks, self.state_shapes())) != \
-                _layout(jax.eval_shape(_networks, run.state_shapes())):
+    def networks_at(self, iteration: int, run: Run, names: tuple[str, ...]):
+        """This run's learners `names` (of `NETWORKS`) at its last checkpoint, by name, for
+        `run`'s state; RunError unless that checkpoint is at `iteration` and they have
+        `run`'s seeds and shapes."""
+
+        def learners(state):
+            return {n: getattr(state, n) for n in names}
+
+        if _layout(jax.eval_shape(learners, self.state_shapes())) != \
+                _layout(jax.eval_shape(learners, run.state_shapes())):
             raise RunError(f"networks from {self.run_dir}: its seeds or networks differ in "
                            f"shape from the branch's")
         state, it, _ = self.load()
         if it != iteration:
             raise RunError(f"networks from {self.run_dir}: it is at iteration {it}, the "
                            f"branch at {iteration}")
-        return _networks(state)
+        return learners(state)
 
     @classmethod
     def from_fifo_prefix(cls, source_dir: str, config: Config, run_dir: str,
@@ -459,17 +469,6 @@ def _unchanged(state):
 def _replay_as_fifo(state):
     """A training state with its RMR buffer read as the FIFO one (`replay.as_fifo`)."""
     return state.replace(replay=replay.as_fifo(state.replay))
-
-
-def _networks(state):
-    """A training state's learners: (exploiter, explorer, predictor)."""
-    return state.exploiter, state.explorer, state.predictor
-
-
-def _with_networks(state, networks):
-    """`state` with the learners `networks` (`_networks`)."""
-    exploiter, explorer, predictor = networks
-    return state.replace(exploiter=exploiter, explorer=explorer, predictor=predictor)
 
 
 def _layout(shapes):

@@ -226,6 +226,7 @@ def test_branch_continues_a_run_with_changed_learner_settings(trained, tmp_path)
     (["--agent", "ddpg"], "curiosity: True -> False; rmr: True -> False"),
     (["--preset", "paper"], "keeps its preset (quick)"),
     (["--seeds", "3"], "takes the seeds of the run it starts from"),  # once ignored
+    (["--networks-from", "y", "--networks", "critic"], "networks critic: must be distinct"),
 ])
 def test_branch_refusals_are_one_line(trained, tmp_path, capsys, extra, needle):
     out = str(tmp_path / "b")
@@ -245,6 +246,8 @@ def test_branch_into_a_run_directory_is_refused(trained, capsys):
     (["evaluate", "/nonexistent/run"], "no run directory"),
     (["train", "--out", "x", "--set", "gamma=2"], "Config.gamma"),
     (["train", "--out", "x", "--networks-from", "y"], "--networks-from goes with --branch"),
+    (["train", "--branch", "x", "--out", "y", "--networks", "explorer"],
+     "--networks goes with --networks-from"),
     (["train", "--out", "x", "--set", "no_such_field=1"], "unknown config field"),
 ])
 def test_bad_input_is_one_line_and_non_zero(argv, needle, capsys):

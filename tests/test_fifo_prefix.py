@@ -16,7 +16,7 @@ from hfojax.config import make_config
 from hfojax.errors import RunError
 from hfojax.params import REWARD_HAND_CRAFTED
 from hfojax.fifo_prefix import fifo_prefix_limit, fifo_prefix_reach, read_fifo_prefix
-from hfojax.rundir import (CHECKPOINT, FIFO_PREFIX, atomic_write, platform, platforms,
+from hfojax.rundir import (BEST, CHECKPOINT, FIFO_PREFIX, atomic_write, platform, platforms,
                            run_platforms)
 from hfojax.runner import Run
 from tiny_runs import TINY, metrics_without_wall_time, sets
@@ -71,7 +71,19 @@ def test_a_branch_takes_its_networks_from_another_run_at_the_same_iteration(tmp_
     assert networks and not all(np.array_equal(world[k], learners[k]) for k in networks)
     assert all(np.array_equal(s[k], learners[k] if k in networks else world[k]) for k in s)
     assert json.loads(Path(swap, "config.json").read_text())["branched_from"]["changes"] \
-        == [f"networks from {rmr}"]
+        == [f"exploiter, explorer, predictor from {rmr}"]
+    assert Path(swap, BEST).read_bytes() == Path(rmr, BEST).read_bytes()  # with the exploiter
+    # some learners only: the exploiter and its best model stay CE's
+    part = str(tmp_path / "part")
+    Run.branch(ce, config("ce"), part, networks_from=rmr, networks=("explorer", "predictor"))
+    p = state_leaves(part)
+    assert all(np.array_equal(p[k], learners[k] if k[0].key in ("explorer", "predictor")
+                              else world[k]) for k in p)
+    assert Path(part, BEST).read_bytes() == Path(ce, BEST).read_bytes()
+    with pytest.raises(RunError, match="networks critic: must be distinct names of "
+                                       "exploiter,explorer,predictor"):
+        Run.branch(ce, config("ce"), str(tmp_path / "bad"), networks_from=rmr,
+                   networks=("critic",))
     assert run.train(resume=True) == 0  # on to 80
     with pytest.raises(RunError, match="it is at iteration 40, the branch at 80"):
         Run.branch(swap, config("ce"), str(tmp_path / "late"), networks_from=rmr)
