@@ -161,15 +161,9 @@ class Run:
             state = state.replace(**donor.networks_at(it, run, networks))
             changes = changes + [f"{', '.join(networks)} from {networks_from}"]
             best_from = donor if "exploiter" in networks else source
-        os.makedirs(run_dir, exist_ok=True)
-        run.save(state, it, first_goal)
-        kept = [(source_dir, METRICS)] + (
-            [(best_from.run_dir, BEST)] if config.select_episodes
-            and best_from.config.select_episodes else [])
-        for from_dir, name in kept:
-            if os.path.exists(os.path.join(from_dir, name)):
-                copy_file(os.path.join(from_dir, name), os.path.join(run_dir, name))
-        run._branched(source_dir, it, changes)
+        run._branched(source_dir, state, it, first_goal, changes,
+                      os.path.join(best_from.run_dir, BEST)
+                      if best_from.config.select_episodes else None)
         return run
 
     def networks_at(self, iteration: int, run: Run, names: tuple[str, ...]):
@@ -209,17 +203,23 @@ class Run:
         run = cls(config, run_dir, source.seeds, source.seed, devices)
         require_no_run(run_dir)
         state, it, first_goal = source.load(FIFO_PREFIX)
-        os.makedirs(run_dir, exist_ok=True)
-        run.save(_replay_as_fifo(state), it, first_goal)
-        if config.select_episodes and os.path.exists(os.path.join(source_dir, FIFO_PREFIX_BEST)):
-            copy_file(os.path.join(source_dir, FIFO_PREFIX_BEST), os.path.join(run_dir, BEST))
-        copy_file(os.path.join(source_dir, METRICS), os.path.join(run_dir, METRICS))
-        run._branched(source_dir, it, changes + ["the FIFO prefix of RMR"])
+        run._branched(source_dir, _replay_as_fifo(state), it, first_goal,
+                      changes + ["the FIFO prefix of RMR"],
+                      os.path.join(source_dir, FIFO_PREFIX_BEST))
         return run
 
-    def _branched(self, source_dir: str, iteration: int, changes: list[str]) -> None:
-        """A branch's metrics rows up to `iteration`, then its config.json with its origin
-        (and where the source was trained: `run_platforms`)."""
+    def _branched(self, source_dir: str, state, iteration: int, first_goal,
+                  changes: list[str], best: str | None) -> None:
+        """A branch's run directory: `state` as its checkpoint at `iteration`, the best
+        model file `best` where it exists and the config selects, the source's metrics rows
+        up to `iteration`, then its config.json with its origin (and where the source was
+        trained: `run_platforms`)."""
+        os.makedirs(self.run_dir, exist_ok=True)
+        self.save(state, iteration, first_goal)
+        if best and self.config.select_episodes and os.path.exists(best):
+            copy_file(best, os.path.join(self.run_dir, BEST))
+        if os.path.exists(os.path.join(source_dir, METRICS)):
+            copy_file(os.path.join(source_dir, METRICS), os.path.join(self.run_dir, METRICS))
         self.truncate_metrics(iteration)
         self.write_config({"branched_from": {"run": source_dir, "iteration": iteration,
                                              "changes": changes,
