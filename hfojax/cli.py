@@ -87,7 +87,7 @@ def _changed_config(run_dir: str, args):
 
 
 def cmd_train(args) -> int:
-    from hfojax.rundir import branched_at, holds_run, read_config
+    from hfojax.rundir import EXTENDABLE, branched_at, holds_run, read_config
     from hfojax.runner import Run
 
     starts = [f"--{n}" for n in ("resume", "branch", "from_fifo_prefix") if getattr(args, n)]
@@ -116,12 +116,14 @@ def cmd_train(args) -> int:
         print(f"branched {args.branch} into {args.out}")
         return run.train(resume=True)
     if args.from_fifo_prefix:
-        if args.set or args.config or args.preset or args.agent not in (None, "ce"):
+        if args.config or args.preset or args.agent not in (None, "ce") or \
+                set(dict(args.set or [])) - EXTENDABLE:
             raise CliError("--from-fifo-prefix trains DDPG + CE with the source run's config "
-                           "(up to the prefix the two are one computation): no --set, "
-                           "--config, --preset or other --agent")
+                           "(up to the prefix the two are one computation): no --config, "
+                           "--preset, other --agent or --set but train_iters")
+        args.agent = "ce"
         run = Run.from_fifo_prefix(args.from_fifo_prefix,
-                                   for_agent(read_config(args.from_fifo_prefix)[0], "ce"),
+                                   _changed_config(args.from_fifo_prefix, args),
                                    args.out, args.devices)
         print(f"started {args.out} at iteration {branched_at(args.out)} of "
               f"{args.from_fifo_prefix}'s FIFO prefix")
@@ -257,7 +259,8 @@ def build_parser() -> argparse.ArgumentParser:
                         "its replay is still FIFO's, where --from-fifo-prefix starts CE")
     p.add_argument("--from-fifo-prefix", metavar="DIR",
                    help="start DDPG + CE (--out) at the FIFO prefix that DIR's CE + RMR run "
-                        "kept: the two are one computation up to there (DIR's config, seeds)")
+                        "kept: the two are one computation up to there (DIR's config and "
+                        "seeds; --set train_iters=N trains to N)")
     p.add_argument("--devices", default=1, metavar="all|N",
                    help="shard the seeds (or, for one seed, the environments) over devices")
     p.set_defaults(func=cmd_train)

@@ -20,7 +20,7 @@ import numpy as np
 from hfojax import replay
 from hfojax.config import Config
 from hfojax.params import REWARD_BINARY
-from hfojax.rundir import FIFO_PREFIX, FIFO_PREFIX_BEST, FIFO_PREFIX_META
+from hfojax.rundir import EXTENDABLE, FIFO_PREFIX, FIFO_PREFIX_BEST, FIFO_PREFIX_META
 
 
 def fifo_prefix_limit(config: Config, first_goal) -> float:
@@ -76,7 +76,9 @@ def has_fifo_prefix(config: Config) -> bool:
 
 def fifo_prefix_pair(source: Config, config: Config) -> bool:
     """Whether a run of `config` can start at the FIFO prefix of a run of `source`
-    (`Run.from_fifo_prefix`): `source` has one, and `config` is it without RMR."""
+    (`Run.from_fifo_prefix`): `source` has one, and `config` is it without RMR (and
+    perhaps longer or shorter: EXTENDABLE)."""
     changed = {f.name for f in dataclasses.fields(Config)
                if getattr(source, f.name) != getattr(config, f.name)}
-    return has_fifo_prefix(source) and not config.rmr and changed <= {"agent", "rmr"}
+    return has_fifo_prefix(source) and not config.rmr and \
+        changed <= {"agent", "rmr"} | EXTENDABLE

@@ -152,9 +152,6 @@ class Run:
             raise RunError(f"branch of {source_dir}: {'; '.join(changes)} changes the training "
                            f"state's shapes; a branch may change only fields that keep them")
         state, it, first_goal = source.load()  # validates it before anything is written
-        if config.train_iters < it:
-            raise RunError(f"Config.train_iters = {config.train_iters}: {source_dir} is at "
-                           f"iteration {it}, a branch of it cannot be shorter")
         state, best_from = carried(state), source
         if networks_from:
             donor = cls.open(networks_from)
@@ -190,9 +187,9 @@ class Run:
         """CE's run directory `run_dir`, started at the FIFO prefix that the CE + RMR run
         in `source_dir` kept (`keep_fifo_prefix`): its state (the RMR replay read as the
         FIFO one, `replay.as_fifo`), best model and metrics rows. `config` is the source's
-        without RMR. Up to the prefix the two runs are one computation (the same keys,
-        and RMR has kept no memory), so CE goes on from there to the numbers it would have
-        reached alone. Train it with `train(resume=True)`."""
+        without RMR, its train_iters perhaps another. Up to the prefix the two runs are one
+        computation (the same keys, and RMR has kept no memory), so CE goes on from there
+        to the numbers it would have reached alone. Train it with `train(resume=True)`."""
         source = cls.open(source_dir)
         changes = config_diff(source.config, config)
         if not fifo_prefix_pair(source.config, config):
@@ -213,7 +210,11 @@ class Run:
         """A branch's run directory: `state` as its checkpoint at `iteration`, the best
         model file `best` where it exists and the config selects, the source's metrics rows
         up to `iteration`, then its config.json with its origin (and where the source was
-        trained: `run_platforms`)."""
+        trained: `run_platforms`). RunError, before anything is written, where the config
+        ends before `iteration`."""
+        if self.config.train_iters < iteration:
+            raise RunError(f"Config.train_iters = {self.config.train_iters}: {source_dir} is "
+                           f"at iteration {iteration}, a branch of it cannot be shorter")
         os.makedirs(self.run_dir, exist_ok=True)
         self.save(state, iteration, first_goal)
         if best and self.config.select_episodes and os.path.exists(best):

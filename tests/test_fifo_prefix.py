@@ -172,7 +172,7 @@ def test_the_train_command_keeps_a_fifo_prefix_and_starts_ce_there(tmp_path, cap
     assert cli.main(["train", "--agent", "ce-rmr", "--seeds", "2", "--keep-fifo-prefix",
                      "--out", rmr, *tiny]) == 0
     assert read_fifo_prefix(rmr)["final"]
-    for extra, needle in ((["--set", "gamma=0.98"], "no --set"),
+    for extra, needle in ((["--set", "gamma=0.98"], "--set but train_iters"),
                           (["--agent", "ddpg"], "other --agent"),
                           (["--resume", rmr], "exclude each other"),
                           (["--keep-fifo-prefix"], "for a run from iteration 0")):
@@ -186,3 +186,13 @@ def test_the_train_command_keeps_a_fifo_prefix_and_starts_ce_there(tmp_path, cap
     assert (meta["config"]["agent"], meta["config"]["rmr"]) == ("ce", False)
     assert meta["branched_from"]["iteration"] == 40
     assert metrics_without_wall_time(ce) == metrics_without_wall_time(rmr)
+    # another length: on past the prefix in one command, never short of it
+    longer, short = str(tmp_path / "longer"), str(tmp_path / "short")
+    assert cli.main(["train", "--from-fifo-prefix", rmr, "--out", short,
+                     "--set", "train_iters=20"]) == 2
+    assert "Config.train_iters = 20: " in capsys.readouterr().err and not os.path.exists(short)
+    assert cli.main(["train", "--from-fifo-prefix", rmr, "--out", longer,
+                     "--set", "train_iters=80"]) == 0
+    meta = json.loads(Path(longer, "config.json").read_text())
+    assert meta["config"]["train_iters"] == 80 and meta["branched_from"]["iteration"] == 40
+    assert int(metrics_without_wall_time(longer)[-1].split(",")[2]) == 80
