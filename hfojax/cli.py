@@ -19,8 +19,8 @@ import json
 import os
 import sys
 
-from hfojax.config import (AGENTS, FIELDS, NETWORKS, PRESETS, for_agent, make_config,
-                           require_overrides)
+from hfojax.config import (AGENTS, FIELDS, NETWORKS, PRESETS, SWAPPABLE, for_agent,
+                           make_config, require_overrides)
 
 
 class CliError(Exception):
@@ -252,8 +252,9 @@ def build_parser() -> argparse.ArgumentParser:
                         "model are RUN's, at the same iteration; its replay, episodes under "
                         "way, epsilon and key are DIR's")
     p.add_argument("--networks", type=lambda text: tuple(text.split(",")), metavar="NAMES",
-                   help="(with --networks-from) only these of RUN's learners, comma-separated "
-                        f"({','.join(NETWORKS)}); the best model comes with the exploiter")
+                   help="(with --networks-from) only these of RUN's learners or their halves, "
+                        f"comma-separated ({','.join(SWAPPABLE)}); the best model comes with "
+                        "the exploiter's actor")
     p.add_argument("--keep-fifo-prefix", action="store_true",
                    help="(an RMR run with the binary reward) keep the last checkpoint at which "
                         "its replay is still FIFO's, where --from-fifo-prefix starts CE")

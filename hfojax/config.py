@@ -29,6 +29,9 @@ NOVELTY_FEATURES = tuple(features.NOVELTY_UNSCORED)
 LEARNERS = ("p-ddpg", "mp-dqn")
 EXPLORER_CHOICES = ("step", "episode")
 NETWORKS = ("exploiter", "explorer", "predictor")  # train.TrainState's learners
+# and the DDPG learners' halves, each with its target and Adam state (ddpg.AgentState)
+SWAPPABLE = NETWORKS + ("exploiter.actor", "exploiter.critic", "explorer.actor",
+                        "explorer.critic")
 
 
 @dataclasses.dataclass(frozen=True)

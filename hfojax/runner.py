@@ -27,7 +27,7 @@ import numpy as np
 from flax import serialization
 
 from hfojax import __version__, replay, serialize, sharding
-from hfojax.config import NETWORKS, Config
+from hfojax.config import NETWORKS, SWAPPABLE, Config
 from hfojax.errors import RunError, require_int
 from hfojax.fifo_prefix import (fifo_prefix_limit, fifo_prefix_pair, has_fifo_prefix,
                                 read_fifo_prefix)
@@ -134,14 +134,16 @@ class Run:
         size). Train it with `train(resume=True)`. Without changes the branch continues
         to the numbers of the source run. A branch of an RMR run without RMR (`--agent
         ce`) goes on with the FIFO rule over what RMR's buffer holds (`replay.as_fifo`).
-        With `networks_from`, the learners named in `networks` (of `NETWORKS`: parameters,
-        targets, optimiser states), and the best model if the exploiter is one, are that
-        run's, at the same iteration; the replay, the episodes under way, epsilon, the key
-        and the other learners stay the source's."""
+        With `networks_from`, the learners or DDPG halves named in `networks` (of
+        `SWAPPABLE`: parameters, targets, optimiser states), and the best model if the
+        exploiter's actor is one, are that run's, at the same iteration; the replay, the
+        episodes under way, epsilon, the key and the other learners stay the source's."""
+        whole = {n for n in networks if "." not in n}
         if not networks or len(set(networks)) != len(networks) or \
-                not set(networks) <= set(NETWORKS):
+                not set(networks) <= set(SWAPPABLE) or \
+                any(n.partition(".")[0] in whole for n in networks if "." in n):
             raise RunError(f"networks {','.join(networks) or '(none)'}: must be distinct "
-                           f"names of {','.join(NETWORKS)}")
+                           f"names of {','.join(SWAPPABLE)}, a learner not with its half")
         source = cls.open(source_dir)
         run = cls(config, run_dir, source.seeds, source.seed, devices)
         require_no_run(run_dir)
@@ -155,31 +157,28 @@ class Run:
         state, best_from = carried(state), source
         if networks_from:
             donor = cls.open(networks_from)
-            state = state.replace(**donor.networks_at(it, run, networks))
+            state = donor.swap_into(state, it, run, networks)
             changes = changes + [f"{', '.join(networks)} from {networks_from}"]
-            best_from = donor if "exploiter" in networks else source
+            best_from = donor if {"exploiter", "exploiter.actor"} & set(networks) else source
         run._branched(source_dir, state, it, first_goal, changes,
                       os.path.join(best_from.run_dir, BEST)
                       if best_from.config.select_episodes else None)
         return run
 
-    def networks_at(self, iteration: int, run: Run, names: tuple[str, ...]):
-        """This run's learners `names` (of `NETWORKS`) at its last checkpoint, by name, for
-        `run`'s state; RunError unless that checkpoint is at `iteration` and they have
-        `run`'s seeds and shapes."""
-
-        def learners(state):
-            return {n: getattr(state, n) for n in names}
-
-        if _layout(jax.eval_shape(learners, self.state_shapes())) != \
-                _layout(jax.eval_shape(learners, run.state_shapes())):
+    def swap_into(self, state, iteration: int, run: Run, names: tuple[str, ...]):
+        """`run`'s training `state` with this run's learners or halves `names` (`_swapped`)
+        at its last checkpoint; RunError unless that checkpoint is at `iteration` and they
+        have `run`'s seeds and shapes."""
+        shapes = run.state_shapes()
+        if _layout(jax.eval_shape(lambda s, d: _swapped(s, d, names), shapes,
+                                  self.state_shapes())) != _layout(shapes):
             raise RunError(f"networks from {self.run_dir}: its seeds or networks differ in "
                            f"shape from the branch's")
-        state, it, _ = self.load()
+        donor, it, _ = self.load()
         if it != iteration:
             raise RunError(f"networks from {self.run_dir}: it is at iteration {it}, the "
                            f"branch at {iteration}")
-        return learners(state)
+        return _swapped(state, donor, names)
 
     @classmethod
     def from_fifo_prefix(cls, source_dir: str, config: Config, run_dir: str,
@@ -470,6 +469,23 @@ def _unchanged(state):
 def _replay_as_fifo(state):
     """A training state with its RMR buffer read as the FIFO one (`replay.as_fifo`)."""
     return state.replace(replay=replay.as_fifo(state.replay))
+
+
+def _swapped(state, donor, names):
+    """Training `state` with `donor`'s learners `names` (config.SWAPPABLE): a whole one
+    ("exploiter"), or a DDPG learner's half ("exploiter.critic": its parameters, target
+    and Adam state, ddpg.AgentState)."""
+    for name in names:
+        learner, _, half = name.partition(".")
+        theirs = getattr(donor, learner)
+        if half and None in (theirs, getattr(state, learner)):
+            raise RunError(f"networks {name}: the branch or the run it comes from has no "
+                           f"{learner}")
+        if half:
+            fields = (f"{half}_params", f"target_{half}_params", f"{half}_opt_state")
+            theirs = getattr(state, learner).replace(**{f: getattr(theirs, f) for f in fields})
+        state = state.replace(**{learner: theirs})
+    return state
 
 
 def _layout(shapes):

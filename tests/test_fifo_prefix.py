@@ -73,17 +73,25 @@ def test_a_branch_takes_its_networks_from_another_run_at_the_same_iteration(tmp_
     assert json.loads(Path(swap, "config.json").read_text())["branched_from"]["changes"] \
         == [f"exploiter, explorer, predictor from {rmr}"]
     assert Path(swap, BEST).read_bytes() == Path(rmr, BEST).read_bytes()  # with the exploiter
-    # some learners only: the exploiter and its best model stay CE's
+    # some learners, and the exploiter's critic (its target and Adam state too): the
+    # exploiter's actor and the best model stay CE's
     part = str(tmp_path / "part")
-    Run.branch(ce, config("ce"), part, networks_from=rmr, networks=("explorer", "predictor"))
+    Run.branch(ce, config("ce"), part, networks_from=rmr,
+               networks=("explorer", "predictor", "exploiter.critic"))
     p = state_leaves(part)
-    assert all(np.array_equal(p[k], learners[k] if k[0].key in ("explorer", "predictor")
-                              else world[k]) for k in p)
+
+    def swapped(k):
+        return k[0].key in ("explorer", "predictor") or k[0].key == "exploiter" and \
+            k[1].key in ("critic_params", "target_critic_params", "critic_opt_state")
+
+    assert any(swapped(k) and k[0].key == "exploiter" for k in p)
+    assert all(np.array_equal(p[k], learners[k] if swapped(k) else world[k]) for k in p)
     assert Path(part, BEST).read_bytes() == Path(ce, BEST).read_bytes()
-    with pytest.raises(RunError, match="networks critic: must be distinct names of "
-                                       "exploiter,explorer,predictor"):
-        Run.branch(ce, config("ce"), str(tmp_path / "bad"), networks_from=rmr,
-                   networks=("critic",))
+    for bad in (("critic",), ("exploiter", "exploiter.actor")):
+        with pytest.raises(RunError, match=f"networks {','.join(bad)}: must be distinct "
+                                           "names of exploiter,explorer,predictor,"):
+            Run.branch(ce, config("ce"), str(tmp_path / "bad"), networks_from=rmr,
+                       networks=bad)
     assert run.train(resume=True) == 0  # on to 80
     with pytest.raises(RunError, match="it is at iteration 40, the branch at 80"):
         Run.branch(swap, config("ce"), str(tmp_path / "late"), networks_from=rmr)
@@ -91,6 +99,14 @@ def test_a_branch_takes_its_networks_from_another_run_at_the_same_iteration(tmp_
     Run(config("ce"), one_seed, 1).write_config()  # its config alone: shapes come first
     with pytest.raises(RunError, match="differ in shape"):
         Run.branch(ce, config("ce"), str(tmp_path / "one"), networks_from=one_seed)
+    no_explorer = str(tmp_path / "ddpg")
+    Run(config("ddpg"), no_explorer, 2).write_config()
+    for names, needle in ((("explorer",), "differ in shape"),
+                          (("explorer.critic",), "explorer.critic: the branch or the run it "
+                                                 "comes from has no explorer")):
+        with pytest.raises(RunError, match=needle):
+            Run.branch(ce, config("ce"), str(tmp_path / "x"), networks_from=no_explorer,
+                       networks=names)
 
 
 def test_the_fifo_prefix_stops_before_a_goals_memory_can_be_examined(tmp_path):
