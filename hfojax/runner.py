@@ -478,12 +478,13 @@ def _swapped(state, donor, names):
     for name in names:
         learner, _, half = name.partition(".")
         theirs = getattr(donor, learner)
-        if half and None in (theirs, getattr(state, learner)):
-            raise RunError(f"networks {name}: the branch or the run it comes from has no "
-                           f"{learner}")
         if half:
+            mine = getattr(state, learner)
+            if mine is None or theirs is None:
+                raise RunError(f"networks {name}: the branch or the run it comes from has no "
+                               f"{learner}")
             fields = (f"{half}_params", f"target_{half}_params", f"{half}_opt_state")
-            theirs = getattr(state, learner).replace(**{f: getattr(theirs, f) for f in fields})
+            theirs = mine.replace(**{f: getattr(theirs, f) for f in fields})
         state = state.replace(**{learner: theirs})
     return state
 
