@@ -252,9 +252,10 @@ def build_parser() -> argparse.ArgumentParser:
                         "model are RUN's, at the same iteration; its replay, episodes under "
                         "way, epsilon and key are DIR's")
     p.add_argument("--networks", type=lambda text: tuple(text.split(",")), metavar="NAMES",
-                   help="(with --networks-from) only these of RUN's learners or their halves, "
-                        f"comma-separated ({','.join(SWAPPABLE)}); the best model comes with "
-                        "the exploiter's actor")
+                   help="(with --networks-from) only these of RUN's learners, their halves "
+                        "or the halves' parts (weights, target, Adam state), comma-separated "
+                        f"({','.join(SWAPPABLE)}); the best model comes with the exploiter's "
+                        "actor's weights")
     p.add_argument("--keep-fifo-prefix", action="store_true",
                    help="(an RMR run with the binary reward) keep the last checkpoint at which "
                         "its replay is still FIFO's, where --from-fifo-prefix starts CE")

@@ -29,9 +29,12 @@ NOVELTY_FEATURES = tuple(features.NOVELTY_UNSCORED)
 LEARNERS = ("p-ddpg", "mp-dqn")
 EXPLORER_CHOICES = ("step", "episode")
 NETWORKS = ("exploiter", "explorer", "predictor")  # train.TrainState's learners
-# and the DDPG learners' halves, each with its target and Adam state (ddpg.AgentState)
-SWAPPABLE = NETWORKS + ("exploiter.actor", "exploiter.critic", "explorer.actor",
-                        "explorer.critic")
+# a DDPG learner's half's parts, as ddpg.AgentState's fields: its weights, target, Adam state
+PARTS = {"params": "{}_params", "target": "target_{}_params", "opt": "{}_opt_state"}
+# the learners, the DDPG learners' halves (each with all its parts) and the parts alone
+SWAPPABLE = NETWORKS + tuple(f"{learner}.{half}{part}" for learner in ("exploiter", "explorer")
+                             for half in ("actor", "critic")
+                             for part in ("", *(f".{p}" for p in PARTS)))
 
 
 @dataclasses.dataclass(frozen=True)

@@ -27,7 +27,7 @@ import numpy as np
 from flax import serialization
 
 from hfojax import __version__, replay, serialize, sharding
-from hfojax.config import NETWORKS, SWAPPABLE, Config
+from hfojax.config import NETWORKS, PARTS, SWAPPABLE, Config
 from hfojax.errors import RunError, require_int
 from hfojax.fifo_prefix import (fifo_prefix_limit, fifo_prefix_pair, has_fifo_prefix,
                                 read_fifo_prefix)
@@ -134,16 +134,17 @@ class Run:
         size). Train it with `train(resume=True)`. Without changes the branch continues
         to the numbers of the source run. A branch of an RMR run without RMR (`--agent
         ce`) goes on with the FIFO rule over what RMR's buffer holds (`replay.as_fifo`).
-        With `networks_from`, the learners or DDPG halves named in `networks` (of
-        `SWAPPABLE`: parameters, targets, optimiser states), and the best model if the
-        exploiter's actor is one, are that run's, at the same iteration; the replay, the
-        episodes under way, epsilon, the key and the other learners stay the source's."""
-        whole = {n for n in networks if "." not in n}
+        With `networks_from`, the learners, DDPG halves or their parts named in `networks`
+        (of `SWAPPABLE`), and the best model if the exploiter's actor's weights are one,
+        are that run's, at the same iteration; the replay, the episodes under way,
+        epsilon, the key and the rest of the learners stay the source's."""
+        if isinstance(networks, str):
+            raise RunError(f"networks {networks!r}: a tuple of names, not a string")
         if not networks or len(set(networks)) != len(networks) or \
                 not set(networks) <= set(SWAPPABLE) or \
-                any(n.partition(".")[0] in whole for n in networks if "." in n):
+                any(m.startswith(n + ".") for n in networks for m in networks):
             raise RunError(f"networks {','.join(networks) or '(none)'}: must be distinct "
-                           f"names of {','.join(SWAPPABLE)}, a learner not with its half")
+                           f"names of {','.join(SWAPPABLE)}, none with a part of itself")
         source = cls.open(source_dir)
         run = cls(config, run_dir, source.seeds, source.seed, devices)
         require_no_run(run_dir)
@@ -159,7 +160,8 @@ class Run:
             donor = cls.open(networks_from)
             state = donor.swap_into(state, it, run, networks)
             changes = changes + [f"{', '.join(networks)} from {networks_from}"]
-            best_from = donor if {"exploiter", "exploiter.actor"} & set(networks) else source
+            best_from = donor if {"exploiter", "exploiter.actor", "exploiter.actor.params"} \
+                & set(networks) else source
         run._branched(source_dir, state, it, first_goal, changes,
                       os.path.join(best_from.run_dir, BEST)
                       if best_from.config.select_episodes else None)
@@ -473,17 +475,18 @@ def _replay_as_fifo(state):
 
 def _swapped(state, donor, names):
     """Training `state` with `donor`'s learners `names` (config.SWAPPABLE): a whole one
-    ("exploiter"), or a DDPG learner's half ("exploiter.critic": its parameters, target
-    and Adam state, ddpg.AgentState)."""
+    ("exploiter"), a DDPG learner's half ("exploiter.critic": its weights, target and Adam
+    state, ddpg.AgentState) or one of those parts ("exploiter.critic.target")."""
     for name in names:
         learner, _, half = name.partition(".")
+        half, _, part = half.partition(".")
         theirs = getattr(donor, learner)
         if half:
             mine = getattr(state, learner)
             if mine is None or theirs is None:
                 raise RunError(f"networks {name}: the branch or the run it comes from has no "
                                f"{learner}")
-            fields = (f"{half}_params", f"target_{half}_params", f"{half}_opt_state")
+            fields = [PARTS[p].format(half) for p in ((part,) if part else PARTS)]
             theirs = mine.replace(**{f: getattr(theirs, f) for f in fields})
         state = state.replace(**{learner: theirs})
     return state

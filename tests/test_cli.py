@@ -227,6 +227,8 @@ def test_branch_continues_a_run_with_changed_learner_settings(trained, tmp_path)
     (["--preset", "paper"], "keeps its preset (quick)"),
     (["--seeds", "3"], "takes the seeds of the run it starts from"),  # once ignored
     (["--networks-from", "y", "--networks", "critic"], "networks critic: must be distinct"),
+    (["--networks-from", "y", "--networks", "exploiter.critic,exploiter.critic.opt"],
+     "none with a part of itself"),
 ])
 def test_branch_refusals_are_one_line(trained, tmp_path, capsys, extra, needle):
     out = str(tmp_path / "b")

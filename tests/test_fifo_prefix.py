@@ -87,11 +87,28 @@ def test_a_branch_takes_its_networks_from_another_run_at_the_same_iteration(tmp_
     assert any(swapped(k) and k[0].key == "exploiter" for k in p)
     assert all(np.array_equal(p[k], learners[k] if swapped(k) else world[k]) for k in p)
     assert Path(part, BEST).read_bytes() == Path(ce, BEST).read_bytes()
-    for bad in (("critic",), ("exploiter", "exploiter.actor")):
+    # a half's parts alone: the critic's target, the actor's weights (and the best model)
+    parts = str(tmp_path / "parts")
+    Run.branch(ce, config("ce"), parts, networks_from=rmr,
+               networks=("exploiter.critic.target", "exploiter.actor.params"))
+    p = state_leaves(parts)
+    swapped_parts = [k for k in p if k[0].key == "exploiter"
+                     and k[1].key in ("target_critic_params", "actor_params")]
+    assert swapped_parts and not all(np.array_equal(world[k], learners[k])
+                                     for k in swapped_parts)
+    assert all(np.array_equal(p[k], learners[k] if k in swapped_parts else world[k])
+               for k in p)
+    assert Path(parts, BEST).read_bytes() == Path(rmr, BEST).read_bytes()
+    for bad in (("critic",), ("exploiter", "exploiter.actor"),
+                ("exploiter.critic", "exploiter.critic.opt"), ("exploiter.opt",)):
         with pytest.raises(RunError, match=f"networks {','.join(bad)}: must be distinct "
                                            "names of exploiter,explorer,predictor,"):
             Run.branch(ce, config("ce"), str(tmp_path / "bad"), networks_from=rmr,
                        networks=bad)
+    with pytest.raises(RunError, match="networks 'exploiter': a tuple of names, not a "
+                                       "string"):
+        Run.branch(ce, config("ce"), str(tmp_path / "bad"), networks_from=rmr,
+                   networks="exploiter")
     assert run.train(resume=True) == 0  # on to 80
     with pytest.raises(RunError, match="it is at iteration 40, the branch at 80"):
         Run.branch(swap, config("ce"), str(tmp_path / "late"), networks_from=rmr)
