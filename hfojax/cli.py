@@ -98,6 +98,8 @@ def cmd_train(args) -> int:
                        "episodes it keeps)")
     if args.networks and not args.networks_from:
         raise CliError("--networks goes with --networks-from RUN (the run they come from)")
+    if args.rekey is not None and not args.branch:
+        raise CliError("--rekey goes with --branch DIR (the run whose state it keeps)")
     if args.keep_fifo_prefix and (args.branch or args.from_fifo_prefix):
         raise CliError("--keep-fifo-prefix is for a run from iteration 0 (or its --resume)")
     if starts and (args.seeds is not None or args.seed is not None):
@@ -112,7 +114,7 @@ def cmd_train(args) -> int:
     if args.branch:
         run = Run.branch(args.branch, _changed_config(args.branch, args), args.out,
                          args.devices, networks_from=args.networks_from,
-                         networks=args.networks or NETWORKS)
+                         networks=args.networks or NETWORKS, rekey=args.rekey)
         print(f"branched {args.branch} into {args.out}")
         return run.train(resume=True)
     if args.from_fifo_prefix:
@@ -256,6 +258,9 @@ def build_parser() -> argparse.ArgumentParser:
                         "or the halves' parts (weights, target, Adam state), comma-separated "
                         f"({','.join(SWAPPABLE)}); the best model comes with the exploiter's "
                         "actor's weights")
+    p.add_argument("--rekey", type=int, metavar="N",
+                   help="(with --branch) fold N into every seed's training key: DIR's state, "
+                        "other random draws from there on (what chance alone makes of it)")
     p.add_argument("--keep-fifo-prefix", action="store_true",
                    help="(an RMR run with the binary reward) keep the last checkpoint at which "
                         "its replay is still FIFO's, where --from-fifo-prefix starts CE")

@@ -24,9 +24,11 @@ class RunError(Exception):
 REFUSALS = (RunError, InputError, OSError)
 
 
-def require_int(name: str, value: Any, minimum: int) -> int:
-    """`value` as an int if it is an integer (numpy's too, not a bool) >= `minimum`;
-    else an InputError that names `name` and the range."""
-    if isinstance(value, bool) or not isinstance(value, numbers.Integral) or value < minimum:
-        raise InputError(f"{name} = {value!r}: must be an integer >= {minimum}")
+def require_int(name: str, value: Any, minimum: int, maximum: int | None = None) -> int:
+    """`value` as an int if it is an integer (numpy's too, not a bool) >= `minimum` (and
+    <= `maximum`); else an InputError that names `name` and the range."""
+    if isinstance(value, bool) or not isinstance(value, numbers.Integral) or \
+            value < minimum or (maximum is not None and value > maximum):
+        allowed = f">= {minimum}" if maximum is None else f"in [{minimum}, {maximum}]"
+        raise InputError(f"{name} = {value!r}: must be an integer {allowed}")
     return int(value)

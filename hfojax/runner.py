@@ -127,7 +127,8 @@ class Run:
 
     @classmethod
     def branch(cls, source_dir: str, config: Config, run_dir: str, devices=1,
-               networks_from: str | None = None, networks: tuple[str, ...] = NETWORKS) -> Run:
+               networks_from: str | None = None, networks: tuple[str, ...] = NETWORKS,
+               rekey: int | None = None) -> Run:
         """A new run directory `run_dir` that starts from `source_dir`'s last checkpoint
         (its state, best model and metrics rows) with `config`, the source's config with
         changes that keep the training state's shapes (a learner setting, not a network
@@ -137,7 +138,11 @@ class Run:
         With `networks_from`, the learners, DDPG halves or their parts named in `networks`
         (of `SWAPPABLE`), and the best model if the exploiter's actor's weights are one,
         are that run's, at the same iteration; the replay, the episodes under way,
-        epsilon, the key and the rest of the learners stay the source's."""
+        epsilon, the key and the rest of the learners stay the source's. With `rekey`, every
+        seed's training key is folded with it (`jax.random.fold_in`): the same state, other
+        draws from there on, to tell a difference from what chance alone makes."""
+        if rekey is not None:
+            rekey = require_int("rekey", rekey, 0, 2**32 - 1)  # fold_in's data is uint32
         if isinstance(networks, str):
             raise RunError(f"networks {networks!r}: a tuple of names, not a string")
         if not networks or len(set(networks)) != len(networks) or \
@@ -162,6 +167,9 @@ class Run:
             changes = changes + [f"{', '.join(networks)} from {networks_from}"]
             best_from = donor if {"exploiter", "exploiter.actor", "exploiter.actor.params"} \
                 & set(networks) else source
+        if rekey is not None:
+            state = state.replace(key=jax.vmap(jax.random.fold_in, (0, None))(state.key, rekey))
+            changes = changes + [f"training key folded with {rekey}"]
         run._branched(source_dir, state, it, first_goal, changes,
                       os.path.join(best_from.run_dir, BEST)
                       if best_from.config.select_episodes else None)

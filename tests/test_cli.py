@@ -229,6 +229,7 @@ def test_branch_continues_a_run_with_changed_learner_settings(trained, tmp_path)
     (["--networks-from", "y", "--networks", "critic"], "networks critic: must be distinct"),
     (["--networks-from", "y", "--networks", "exploiter.critic,exploiter.critic.opt"],
      "none with a part of itself"),
+    (["--rekey", "-1"], "rekey = -1: must be an integer in [0, 4294967295]"),
 ])
 def test_branch_refusals_are_one_line(trained, tmp_path, capsys, extra, needle):
     out = str(tmp_path / "b")
@@ -250,6 +251,7 @@ def test_branch_into_a_run_directory_is_refused(trained, capsys):
     (["train", "--out", "x", "--networks-from", "y"], "--networks-from goes with --branch"),
     (["train", "--branch", "x", "--out", "y", "--networks", "explorer"],
      "--networks goes with --networks-from"),
+    (["train", "--out", "x", "--rekey", "1"], "--rekey goes with --branch"),
     (["train", "--out", "x", "--set", "no_such_field=1"], "unknown config field"),
 ])
 def test_bad_input_is_one_line_and_non_zero(argv, needle, capsys):

@@ -13,7 +13,7 @@ from flax import serialization
 
 from hfojax import cli, reproduce
 from hfojax.config import make_config
-from hfojax.errors import RunError
+from hfojax.errors import InputError, RunError
 from hfojax.params import REWARD_HAND_CRAFTED
 from hfojax.fifo_prefix import fifo_prefix_limit, fifo_prefix_reach, read_fifo_prefix
 from hfojax.rundir import (BEST, CHECKPOINT, FIFO_PREFIX, atomic_write, platform, platforms,
@@ -124,6 +124,26 @@ def test_a_branch_takes_its_networks_from_another_run_at_the_same_iteration(tmp_
         with pytest.raises(RunError, match=needle):
             Run.branch(ce, config("ce"), str(tmp_path / "x"), networks_from=no_explorer,
                        networks=names)
+
+
+def test_a_rekeyed_branch_keeps_the_state_but_not_its_draws(tmp_path):
+    source, keyed = str(tmp_path / "ce"), str(tmp_path / "keyed")
+    assert Run(config("ce"), source, 2).train(max_chunks=1) == 0
+    run = Run.branch(source, config("ce"), keyed, rekey=7)
+    before, after = state_leaves(source), state_leaves(keyed)
+    (key,) = [k for k in before if k[0].key == "key"]
+    np.testing.assert_array_equal(after[key], jax.vmap(jax.random.fold_in, (0, None))(
+        before[key], 7))
+    assert all(np.array_equal(before[k], after[k]) for k in before if k != key)
+    assert json.loads(Path(keyed, "config.json").read_text())["branched_from"]["changes"] \
+        == ["training key folded with 7"]
+    assert run.train(resume=True) == 0 and Run.open(source).train(resume=True) == 0
+    obs = [k for k in before if k[0].key == "obs"]
+    assert not np.array_equal(state_leaves(source)[obs[0]], state_leaves(keyed)[obs[0]])
+    for bad in (-1, 2**32, True):
+        with pytest.raises(InputError, match=rf"rekey = {bad!r}: must be an integer in "
+                                             r"\[0, 4294967295\]"):
+            Run.branch(source, config("ce"), str(tmp_path / "bad"), rekey=bad)
 
 
 def test_the_fifo_prefix_stops_before_a_goals_memory_can_be_examined(tmp_path):
