@@ -41,6 +41,7 @@ from hfojax.rundir import (BEST, CHECKPOINT, CONFIG, EVALUATION, EXTENDABLE, FIF
 from hfojax.train import Trainer, evaluate_seeds, seeds_rollout, select_rows
 
 SELECT_STREAM = 0x5E1EC7  # folded into the base seed: selection keys apart from training's
+BEST_MODEL_PART = "exploiter.actor.params"  # config.SWAPPABLE's part the best model holds
 
 
 class Run:
@@ -147,7 +148,7 @@ class Run:
             raise RunError(f"networks {networks!r}: a tuple of names, not a string")
         if not networks or len(set(networks)) != len(networks) or \
                 not set(networks) <= set(SWAPPABLE) or \
-                any(m.startswith(n + ".") for n in networks for m in networks):
+                any(_holds(n, m) for n in networks for m in networks if m != n):
             raise RunError(f"networks {','.join(networks) or '(none)'}: must be distinct "
                            f"names of {','.join(SWAPPABLE)}, none with a part of itself")
         source = cls.open(source_dir)
@@ -165,8 +166,7 @@ class Run:
             donor = cls.open(networks_from)
             state = donor.swap_into(state, it, run, networks)
             changes = changes + [f"{', '.join(networks)} from {networks_from}"]
-            best_from = donor if {"exploiter", "exploiter.actor", "exploiter.actor.params"} \
-                & set(networks) else source
+            best_from = donor if any(_holds(n, BEST_MODEL_PART) for n in networks) else source
         if rekey is not None:
             state = state.replace(key=jax.vmap(jax.random.fold_in, (0, None))(state.key, rekey))
             changes = changes + [f"training key folded with {rekey}"]
@@ -176,9 +176,9 @@ class Run:
         return run
 
     def swap_into(self, state, iteration: int, run: Run, names: tuple[str, ...]):
-        """`run`'s training `state` with this run's learners or halves `names` (`_swapped`)
-        at its last checkpoint; RunError unless that checkpoint is at `iteration` and they
-        have `run`'s seeds and shapes."""
+        """`run`'s training `state` with this run's learners, halves or parts `names`
+        (`_swapped`) at its last checkpoint; RunError unless that checkpoint is at
+        `iteration` and they have `run`'s seeds and shapes."""
         shapes = run.state_shapes()
         if _layout(jax.eval_shape(lambda s, d: _swapped(s, d, names), shapes,
                                   self.state_shapes())) != _layout(shapes):
@@ -486,8 +486,8 @@ def _swapped(state, donor, names):
     ("exploiter"), a DDPG learner's half ("exploiter.critic": its weights, target and Adam
     state, ddpg.AgentState) or one of those parts ("exploiter.critic.target")."""
     for name in names:
-        learner, _, half = name.partition(".")
-        half, _, part = half.partition(".")
+        learner, _, rest = name.partition(".")
+        half, _, part = rest.partition(".")
         theirs = getattr(donor, learner)
         if half:
             mine = getattr(state, learner)
@@ -498,6 +498,11 @@ def _swapped(state, donor, names):
             theirs = mine.replace(**{f: getattr(theirs, f) for f in fields})
         state = state.replace(**{learner: theirs})
     return state
+
+
+def _holds(name: str, part: str) -> bool:
+    """Whether swapping `name` (config.SWAPPABLE) swaps `part`: itself, or a part of it."""
+    return part == name or part.startswith(name + ".")
 
 
 def _layout(shapes):
