@@ -248,7 +248,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--branch", metavar="DIR",
                    help="start a new run (--out) from DIR's last checkpoint, with --set changes "
                         "that keep the training state's shapes (seeds from DIR); --agent ce "
-                        "branches a ce-rmr run into FIFO replay of what its buffer holds")
+                        "branches a ce-rmr run into FIFO replay of what its buffer holds, "
+                        "--agent ce-rmr a ce run into RMR replay")
     p.add_argument("--networks-from", metavar="RUN",
                    help="(with --branch) the branch's exploiter, explorer, predictor and best "
                         "model are RUN's, at the same iteration; its replay, episodes under "

@@ -226,6 +226,15 @@ def as_fifo(state: RmrState) -> FifoState:
     return FifoState(storage=state.storage, head=state.head, size=state.size)
 
 
+def as_rmr(state: FifoState) -> RmrState:
+    """An RMR buffer over what a FIFO buffer holds, the same items in the same slots; from
+    here on a memory examined is kept or forgotten by RMR's rule, and the counters count
+    from zero (shaped as ``head``: one per seed in a vmapped state)."""
+    return RmrState(storage=state.storage, head=state.head, size=state.size,
+                    **{n: jnp.zeros_like(state.head)
+                       for n in ("n_forgotten", "n_fallbacks", "n_forced")})
+
+
 def first_examination(capacity: int, batch: int) -> int:
     """Add calls of `batch` items each from the one that stores an item to the first that
     can examine it: ``capacity // batch``.

@@ -135,7 +135,9 @@ class Run:
         changes that keep the training state's shapes (a learner setting, not a network
         size). Train it with `train(resume=True)`. Without changes the branch continues
         to the numbers of the source run. A branch of an RMR run without RMR (`--agent
-        ce`) goes on with the FIFO rule over what RMR's buffer holds (`replay.as_fifo`).
+        ce`) goes on with the FIFO rule over what RMR's buffer holds (`replay.as_fifo`), and
+        one of a FIFO run with RMR (`--agent ce-rmr`) with RMR's rule over what FIFO's
+        buffer holds (`replay.as_rmr`).
         With `networks_from`, the learners, DDPG halves or their parts named in `networks`
         (of `SWAPPABLE`), and the best model if the exploiter's actor's weights are one,
         are that run's, at the same iteration; the replay, the episodes under way,
@@ -155,7 +157,8 @@ class Run:
         run = cls(config, run_dir, source.seeds, source.seed, devices)
         require_no_run(run_dir)
         changes = config_diff(source.config, config)
-        carried = _replay_as_fifo if source.config.rmr and not config.rmr else _unchanged
+        carried = {(True, False): _replay_as_fifo, (False, True): _replay_as_rmr}.get(
+            (source.config.rmr, config.rmr), _unchanged)
         if _layout(jax.eval_shape(carried, source.state_shapes())) != \
                 _layout(run.state_shapes()):
             raise RunError(f"branch of {source_dir}: {'; '.join(changes)} changes the training "
@@ -479,6 +482,11 @@ def _unchanged(state):
 def _replay_as_fifo(state):
     """A training state with its RMR buffer read as the FIFO one (`replay.as_fifo`)."""
     return state.replace(replay=replay.as_fifo(state.replay))
+
+
+def _replay_as_rmr(state):
+    """A training state with its FIFO buffer read as an RMR one (`replay.as_rmr`)."""
+    return state.replace(replay=replay.as_rmr(state.replay))
 
 
 def _swapped(state, donor, names):

@@ -40,6 +40,8 @@ def test_ce_from_the_fifo_prefix_of_ce_rmr_goes_on_as_ce_alone(tmp_path):
     assert Run(config("ce-rmr"), rmr, 2, keep_fifo_prefix=True).train(max_chunks=1) == 0
     assert read_fifo_prefix(rmr) == {"iteration": 40, "final": False, "limit": None}  # no goal yet
     run = Run.from_fifo_prefix(rmr, config("ce"), ce)
+    # and CE branched into CE + RMR (the FIFO buffer read as RMR's) at the prefix
+    to_rmr = Run.branch(ce, config("ce-rmr"), str(tmp_path / "to-rmr"))
     assert run.train(resume=True) == 0
     assert metrics_without_wall_time(ce) == metrics_without_wall_time(alone)
     assert run_platforms(ce) == [platform()]  # the prefix's platform, then its own: the same
@@ -57,6 +59,13 @@ def test_ce_from_the_fifo_prefix_of_ce_rmr_goes_on_as_ce_alone(tmp_path):
     assert Run(config("ce-rmr"), rmr, 2, keep_fifo_prefix=True).train(resume=True) == 0
     assert read_fifo_prefix(rmr) == {"iteration": 80, "final": True, "limit": None}
     assert os.path.samefile(os.path.join(rmr, FIFO_PREFIX), os.path.join(rmr, CHECKPOINT))
+    # which CE branched into RMR at the prefix goes on to, RMR's counters counting from 0
+    assert to_rmr.train(resume=True) == 0
+    assert metrics_without_wall_time(to_rmr.run_dir) == metrics_without_wall_time(rmr)
+    a, b = state_leaves(rmr), state_leaves(to_rmr.run_dir)
+    assert a.keys() == b.keys() and all(np.array_equal(a[k], b[k]) for k in a)
+    assert json.loads(Path(to_rmr.run_dir, "config.json").read_text())["branched_from"][
+        "changes"] == ["agent: 'ce' -> 'ce-rmr'", "rmr: False -> True"]
 
 
 def test_a_branch_takes_its_networks_from_another_run_at_the_same_iteration(tmp_path):

@@ -265,6 +265,24 @@ def test_rmr_is_fifo_until_a_returning_memory_can_be_examined(t):
         assert all(jax.tree.leaves(same)) == (call < t + first), call
 
 
+def test_a_fifo_ring_read_as_rmr_keeps_what_fifo_forgets():
+    cap, n = 12, 5
+    rmr, fifo = replay.make_rmr(cap, alpha=1.0), replay.make_fifo(cap)
+    s_fifo = fifo.init(EXAMPLE)
+    for t in range(4):  # ids 8 to 19 stored, the ring wrapped; 8, the oldest, returns
+        ids = np.arange(t * n, (t + 1) * n)
+        s_fifo = fifo.add(s_fifo, batch(ids, np.where(ids == 8, 30.0, 0.0)))
+    s_rmr = replay.as_rmr(s_fifo)
+    assert stored_ids(rmr, s_rmr) == stored_ids(fifo, s_fifo) == list(range(8, 20))
+    assert [int(c) for c in (s_rmr.n_forgotten, s_rmr.n_fallbacks, s_rmr.n_forced)] == [0] * 3
+    assert all(jax.tree.leaves(jax.tree.map(lambda a, b: bool(jnp.array_equal(a, b)),
+                                            replay.as_fifo(s_rmr), s_fifo)))
+    items = batch(np.arange(20, 25), np.zeros(n))
+    s_rmr, s_fifo = rmr.add(s_rmr, items, jax.random.key(0)), fifo.add(s_fifo, items)
+    assert 8 in stored_ids(rmr, s_rmr) and 8 not in stored_ids(fifo, s_fifo)
+    assert int(s_rmr.n_forgotten) == n
+
+
 def test_rmr_fallback_fires_and_is_counted():
     cap, n, passes = 32, 8, 4
     buf = replay.make_rmr(cap, alpha=1.0, window=16, max_passes=passes)
