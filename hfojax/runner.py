@@ -164,6 +164,7 @@ class Run:
             raise RunError(f"branch of {source_dir}: {'; '.join(changes)} changes the training "
                            f"state's shapes; a branch may change only fields that keep them")
         state, it, first_goal = source.load()  # validates it before anything is written
+        run._require_reaches(source_dir, it)  # before a donor's checkpoint is read
         state, best_from = carried(state), source
         if networks_from:
             donor = cls.open(networks_from)
@@ -212,21 +213,24 @@ class Run:
         run = cls(config, run_dir, source.seeds, source.seed, devices)
         require_no_run(run_dir)
         state, it, first_goal = source.load(FIFO_PREFIX)
+        run._require_reaches(source_dir, it)
         run._branched(source_dir, _replay_as_fifo(state), it, first_goal,
                       changes + ["the FIFO prefix of RMR"],
                       os.path.join(source_dir, FIFO_PREFIX_BEST))
         return run
+
+    def _require_reaches(self, source_dir: str, iteration: int) -> None:
+        """RunError where this branch's config ends before `iteration`, its source's."""
+        if self.config.train_iters < iteration:
+            raise RunError(f"Config.train_iters = {self.config.train_iters}: {source_dir} is "
+                           f"at iteration {iteration}, a branch of it cannot be shorter")
 
     def _branched(self, source_dir: str, state, iteration: int, first_goal,
                   changes: list[str], best: str | None) -> None:
         """A branch's run directory: `state` as its checkpoint at `iteration`, the best
         model file `best` where it exists and the config selects, the source's metrics rows
         up to `iteration`, then its config.json with its origin (and where the source was
-        trained: `run_platforms`). RunError, before anything is written, where the config
-        ends before `iteration`."""
-        if self.config.train_iters < iteration:
-            raise RunError(f"Config.train_iters = {self.config.train_iters}: {source_dir} is "
-                           f"at iteration {iteration}, a branch of it cannot be shorter")
+        trained: `run_platforms`)."""
         os.makedirs(self.run_dir, exist_ok=True)
         self.save(state, iteration, first_goal)
         if best and self.config.select_episodes and os.path.exists(best):

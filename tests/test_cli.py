@@ -221,6 +221,7 @@ def test_branch_continues_a_run_with_changed_learner_settings(trained, tmp_path)
 @pytest.mark.parametrize("extra, needle", [
     (["--set", "hidden=[32]"], "changes the training state's shapes"),
     (["--set", "train_iters=40"], "cannot be shorter"),
+    (["--set", "train_iters=40", "--networks-from", "y"], "cannot be shorter"),  # before y
     (["--resume", "x"], "exclude each other"),
     # another agent is its own fields too (it once changed only the name), or another preset
     (["--agent", "ddpg"], "curiosity: True -> False; rmr: True -> False"),
