@@ -235,6 +235,14 @@ def as_rmr(state: FifoState) -> RmrState:
                        for n in ("n_forgotten", "n_fallbacks", "n_forced")})
 
 
+def read_as(state, rmr: bool):
+    """A FIFO or RMR buffer `state` read as the buffer `rmr` names (`as_rmr`, `as_fifo`),
+    or itself where it is that buffer already."""
+    if rmr == isinstance(state, RmrState):
+        return state
+    return as_rmr(state) if rmr else as_fifo(state)
+
+
 def first_examination(capacity: int, batch: int) -> int:
     """Add calls of `batch` items each from the one that stores an item to the first that
     can examine it: ``capacity // batch``.

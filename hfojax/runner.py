@@ -13,6 +13,7 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import fcntl
+import functools
 import json
 import math
 import os
@@ -157,8 +158,7 @@ class Run:
         run = cls(config, run_dir, source.seeds, source.seed, devices)
         require_no_run(run_dir)
         changes = config_diff(source.config, config)
-        carried = {(True, False): _replay_as_fifo, (False, True): _replay_as_rmr}.get(
-            (source.config.rmr, config.rmr), _unchanged)
+        carried = functools.partial(_replay_read_as, rmr=config.rmr)
         if _layout(jax.eval_shape(carried, source.state_shapes())) != \
                 _layout(run.state_shapes()):
             raise RunError(f"branch of {source_dir}: {'; '.join(changes)} changes the training "
@@ -214,7 +214,7 @@ class Run:
         require_no_run(run_dir)
         state, it, first_goal = source.load(FIFO_PREFIX)
         run._require_reaches(source_dir, it)
-        run._branched(source_dir, _replay_as_fifo(state), it, first_goal,
+        run._branched(source_dir, _replay_read_as(state, rmr=False), it, first_goal,
                       changes + ["the FIFO prefix of RMR"],
                       os.path.join(source_dir, FIFO_PREFIX_BEST))
         return run
@@ -479,18 +479,9 @@ def _zeros(shapes):
     return jax.tree.map(lambda s: np.zeros(s.shape, s.dtype), shapes)
 
 
-def _unchanged(state):
-    return state
-
-
-def _replay_as_fifo(state):
-    """A training state with its RMR buffer read as the FIFO one (`replay.as_fifo`)."""
-    return state.replace(replay=replay.as_fifo(state.replay))
-
-
-def _replay_as_rmr(state):
-    """A training state with its FIFO buffer read as an RMR one (`replay.as_rmr`)."""
-    return state.replace(replay=replay.as_rmr(state.replay))
+def _replay_read_as(state, rmr: bool):
+    """A training state with its replay read as the buffer `rmr` names (`replay.read_as`)."""
+    return state.replace(replay=replay.read_as(state.replay, rmr))
 
 
 def _swapped(state, donor, names):
