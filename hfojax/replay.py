@@ -67,6 +67,7 @@ examination, also within one batch (the first ``capacity - size`` items).
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Callable, Mapping
 from typing import Any, NamedTuple
@@ -101,6 +102,11 @@ class RmrState:
     n_forgotten: jax.Array
     n_fallbacks: jax.Array
     n_forced: jax.Array
+
+
+# RmrState's counters: its fields beyond FifoState's, each from zero in `init` and `as_rmr`
+_COUNTERS = tuple(f.name for f in dataclasses.fields(RmrState)
+                  if f.name not in {g.name for g in dataclasses.fields(FifoState)})
 
 
 class FifoBuffer(NamedTuple):
@@ -231,8 +237,7 @@ def as_rmr(state: FifoState) -> RmrState:
     here on a memory examined is kept or forgotten by RMR's rule, and the counters count
     from zero (shaped as ``head``: one per seed in a vmapped state)."""
     return RmrState(storage=state.storage, head=state.head, size=state.size,
-                    **{n: jnp.zeros_like(state.head)
-                       for n in ("n_forgotten", "n_fallbacks", "n_forced")})
+                    **{n: jnp.zeros_like(state.head) for n in _COUNTERS})
 
 
 def read_as(state, rmr: bool):
@@ -302,7 +307,7 @@ def make_rmr(
     def init(example_item):
         return RmrState(
             storage=_init_storage(capacity, example_item),
-            head=_zero(), size=_zero(), n_forgotten=_zero(), n_fallbacks=_zero(), n_forced=_zero(),
+            head=_zero(), size=_zero(), **{n: _zero() for n in _COUNTERS},
         )
 
     def add_with_draws(state, items, draws):
