@@ -7,10 +7,14 @@ gamma^k when it came k steps before a goal of its episode, and 0 when the episod
 not score (`hfojax.staging`). So k = log(R / reward_scale) / log(gamma). Prints one JSON
 line per run and seed: the memories stored, the share of failures (R = 0), the share of
 all stored memories in each band of k (`--bands 30 60 100`: k < 30, 30 to 59, 60 to 99,
-100 or more) and the goal memories' mean R. RMR forgets a memory with probability
-exp(-rmr_alpha R), so it keeps the last steps before a goal longest (RESULTS.md, section
-"RMR's replay at the setting"). `exploiter_diagnosis.py` reports the positive share too,
-beside the critic's values and greedy episodes; this reads the replay alone, in seconds.
+100 or more) and the goal memories' mean R. It also counts the goal episodes stored (one
+memory with k = 0 each) beside the training goals of the chunks that overlap the last
+`replay_capacity / n_envs` iterations (metrics.csv): a FIFO ring holds no goal episode
+from before those, so what RMR's ring holds beyond that count it kept from earlier. RMR
+forgets a memory with probability exp(-rmr_alpha R), so it keeps the last steps before a
+goal longest (RESULTS.md, section "RMR's replay at the setting").
+`exploiter_diagnosis.py` reports the positive share too, beside the critic's values and
+greedy episodes; this reads the replay alone, in seconds.
 """
 
 from __future__ import annotations
@@ -23,6 +27,7 @@ import numpy as np
 
 from hfojax.config import REWARD_BINARY
 from hfojax.errors import RunError
+from hfojax.reproduce import read_metrics
 from hfojax.runner import Run
 
 
@@ -34,6 +39,8 @@ def composition(run_dir: str, bands: list[int]) -> list[dict]:
                        "returns say how far before a goal a memory came")
     state, iteration, _ = run.load()
     edges = [0, *bands, np.inf]
+    window = c.replay_capacity / c.n_envs  # iterations of memories a full FIFO ring holds
+    metrics = read_metrics(run_dir)
     out = []
     for seed in range(run.seeds):
         replay = jax.tree.map(lambda x: x[seed], state.replay)
@@ -42,13 +49,18 @@ def composition(run_dir: str, bands: list[int]) -> list[dict]:
         goal = ret[ret > 0]
         k = np.log(goal / c.reward_scale) / np.log(c.gamma)
         counts = np.histogram(k, edges)[0]
+        recent = [r for r in metrics.get(seed, [])
+                  if iteration - window < int(r["iteration"]) <= iteration]
         out.append({
             "run": run_dir, "seed": seed, "iteration": iteration, "stored": size,
             "failures": round(float(np.mean(ret <= 0)), 4) if size else None,
             "steps_before_goal": {f"{a}-{b - 1}" if np.isfinite(b) else f"{a}+":
                                   round(int(n) / max(size, 1), 4)
                                   for a, b, n in zip(edges, edges[1:], counts)},
-            "goal_mean_return": round(float(goal.mean()), 4) if goal.size else None})
+            "goal_mean_return": round(float(goal.mean()), 4) if goal.size else None,
+            "goal_episodes": int(np.sum(np.round(k) == 0)),
+            "goals_in_window": sum(int(r["goals"]) for r in recent),
+            "window_iterations": round(window)})
     return out
 
 

@@ -8,6 +8,7 @@ from pathlib import Path
 import pytest
 
 from hfojax import cli, rundir
+from hfojax.reproduce import read_metrics
 from hfojax.rundir import BEST, CHECKPOINT, METRICS
 from scripts import load_script
 from tiny_runs import TINY, metrics_without_wall_time, sets
@@ -297,6 +298,11 @@ def test_replay_composition_reads_a_runs_checkpoint(trained, capsys):
         assert 0 < line["stored"] and list(line["steps_before_goal"]) == ["0-29", "30-59", "60+"]
         assert line["failures"] + sum(line["steps_before_goal"].values()) == pytest.approx(1, abs=1e-3)
         assert (line["goal_mean_return"] is None) == (line["failures"] == 1)
+        # 2,000 memories / 8 episodes: a window of 250 iterations, longer than the run, and
+        # a ring not yet full holds every goal episode the metrics count
+        assert line["window_iterations"] == 250
+        goals = sum(int(r["goals"]) for r in read_metrics(trained)[line["seed"]])
+        assert line["goal_episodes"] == line["goals_in_window"] == goals
     assert len(capsys.readouterr().out.strip().splitlines()) == 2
     with pytest.raises(SystemExit) as exit_info:
         script.main([trained + "_missing"])
