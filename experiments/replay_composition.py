@@ -8,9 +8,11 @@ not score (`hfojax.staging`). So k = log(R / reward_scale) / log(gamma). Prints 
 line per run and seed: the memories stored, the share of failures (R = 0), the share of
 all stored memories in each band of k (`--bands 30 60 100`: k < 30, 30 to 59, 60 to 99,
 100 or more) and the goal memories' mean R. It also counts the goal episodes stored (one
-memory with k = 0 each) beside the training goals of the chunks that overlap the last
-`replay_capacity / n_envs` iterations (metrics.csv): a FIFO ring holds no goal episode
-from before those, so what RMR's ring holds beyond that count it kept from earlier. RMR
+memory with k = 0 each) beside the training goals of the chunks (metrics.csv) that overlap
+the `replay_capacity / n_envs` iterations whose memories a full FIFO ring holds, which
+end `staging_window` iterations ago (a memory enters replay that much after its step):
+a FIFO ring holds no goal episode from outside those, so what RMR's ring holds beyond
+that count it kept from earlier. RMR
 forgets a memory with probability exp(-rmr_alpha R), so it keeps the last steps before a
 goal longest (RESULTS.md, section "RMR's replay at the setting").
 `exploiter_diagnosis.py` reports the positive share too, beside the critic's values and
@@ -39,7 +41,10 @@ def composition(run_dir: str, bands: list[int]) -> list[dict]:
                        "returns say how far before a goal a memory came")
     state, iteration, _ = run.load()
     edges = [0, *bands, np.inf]
-    window = c.replay_capacity / c.n_envs  # iterations of memories a full FIFO ring holds
+    # a full FIFO ring holds the memories staged in (it - delay - window, it - delay]:
+    # replay_capacity / n_envs iterations of them, each entering staging_window steps late
+    window = c.replay_capacity / c.n_envs
+    newest = iteration - c.staging_window
     metrics = read_metrics(run_dir)
     out = []
     for seed in range(run.seeds):
@@ -49,8 +54,10 @@ def composition(run_dir: str, bands: list[int]) -> list[dict]:
         goal = ret[ret > 0]
         k = np.log(goal / c.reward_scale) / np.log(c.gamma)
         counts = np.histogram(k, edges)[0]
-        recent = [r for r in metrics.get(seed, [])
-                  if iteration - window < int(r["iteration"]) <= iteration]
+        rows = [r for r in metrics.get(seed, []) if int(r["iteration"]) <= iteration]
+        ends = [int(r["iteration"]) for r in rows]
+        recent = [r for r, start, end in zip(rows, [0, *ends], ends)  # chunks that overlap it
+                  if end > newest - window and start < newest]
         out.append({
             "run": run_dir, "seed": seed, "iteration": iteration, "stored": size,
             "failures": round(float(np.mean(ret <= 0)), 4) if size else None,

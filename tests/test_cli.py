@@ -290,6 +290,21 @@ def test_best_model_of_a_run_without_selection_is_an_error(tmp_path, capsys):
     assert len(err.splitlines()) == 1
 
 
+def test_replay_composition_counts_a_fifo_rings_goal_episodes(tmp_path, capsys):
+    # The scripted explorer scores within a few episodes. A ring of 600 memories over 8
+    # episodes holds 75 iterations of them, each stored 151 (staging_window) late: at 320,
+    # those of iterations 95 to 169, so at most the goals of the chunks to 160 and to 240.
+    out = str(tmp_path / "scripted")
+    cfg = {**TINY, "scripted_explorer": True, "frames_per_trial": 150, "untouched_time": 100,
+           "train_iters": 320, "chunk_iters": 80, "replay_capacity": 600}
+    assert cli.main(["train", "--agent", "ddpg", "--out", out, *sets(cfg)]) == 0
+    [line] = load_script("experiments/replay_composition.py").main([out])
+    goals = [int(r["goals"]) for r in read_metrics(out)[0]]
+    assert line["window_iterations"] == 75
+    assert line["goals_in_window"] == goals[1] + goals[2]
+    assert 0 < line["goal_episodes"] <= goals[1] + goals[2]
+
+
 def test_replay_composition_reads_a_runs_checkpoint(trained, capsys):
     script = load_script("experiments/replay_composition.py")
     lines = script.main([trained, "--bands", "30", "60"])
@@ -298,11 +313,10 @@ def test_replay_composition_reads_a_runs_checkpoint(trained, capsys):
         assert 0 < line["stored"] and list(line["steps_before_goal"]) == ["0-29", "30-59", "60+"]
         assert line["failures"] + sum(line["steps_before_goal"].values()) == pytest.approx(1, abs=1e-3)
         assert (line["goal_mean_return"] is None) == (line["failures"] == 1)
-        # 2,000 memories / 8 episodes: a window of 250 iterations, longer than the run, and
-        # a ring not yet full holds every goal episode the metrics count
+        # 2,000 memories / 8 episodes: a window of 250 iterations, longer than the run
         assert line["window_iterations"] == 250
         goals = sum(int(r["goals"]) for r in read_metrics(trained)[line["seed"]])
-        assert line["goal_episodes"] == line["goals_in_window"] == goals
+        assert line["goal_episodes"] <= line["goals_in_window"] == goals
     assert len(capsys.readouterr().out.strip().splitlines()) == 2
     with pytest.raises(SystemExit) as exit_info:
         script.main([trained + "_missing"])
