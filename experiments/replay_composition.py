@@ -8,15 +8,14 @@ not score (`hfojax.staging`). So k = log(R / reward_scale) / log(gamma). Prints 
 line per run and seed: the memories stored, the share of failures (R = 0), the share of
 all stored memories in each band of k (`--bands 30 60 100`: k < 30, 30 to 59, 60 to 99,
 100 or more) and the goal memories' mean R. It also counts the goal episodes stored (one
-memory with k = 0 each) beside the training goals of the chunks (metrics.csv) that overlap
-the `replay_capacity / n_envs` iterations whose memories a full FIFO ring holds, which
-end `staging_window` iterations ago (a memory enters replay that much after its step):
-a FIFO ring holds no goal episode from outside those, so what RMR's ring holds beyond
-that count it kept from earlier. RMR
-forgets a memory with probability exp(-rmr_alpha R), so it keeps the last steps before a
-goal longest (RESULTS.md, section "RMR's replay at the setting").
-`exploiter_diagnosis.py` reports the positive share too, beside the critic's values and
-greedy episodes; this reads the replay alone, in seconds.
+memory with k = 0 each) beside the training goals of the chunks (metrics.csv) that
+overlap the `replay_capacity / n_envs` iterations whose memories a full FIFO ring holds,
+which end `staging_window` iterations ago (a memory enters replay that much after its
+step): a FIFO ring holds no goal episode from outside those, so what RMR's ring holds
+beyond that count it kept from earlier. RMR forgets a memory with probability
+exp(-rmr_alpha R), so it keeps the last steps before a goal longest (RESULTS.md, section
+"RMR's replay at the setting"). `exploiter_diagnosis.py` reports the positive share too,
+beside the critic's values and greedy episodes; this reads the replay alone, in seconds.
 """
 
 from __future__ import annotations
@@ -41,8 +40,8 @@ def composition(run_dir: str, bands: list[int]) -> list[dict]:
                        "returns say how far before a goal a memory came")
     state, iteration, _ = run.load()
     edges = [0, *bands, np.inf]
-    # a full FIFO ring holds the memories staged in (it - delay - window, it - delay]:
-    # replay_capacity / n_envs iterations of them, each entering staging_window steps late
+    # a full FIFO ring holds the memories of the steps in (newest - window, newest]: a
+    # memory enters replay staging_window iterations after its step
     window = c.replay_capacity / c.n_envs
     newest = iteration - c.staging_window
     metrics = read_metrics(run_dir)
