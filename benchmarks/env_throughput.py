@@ -158,13 +158,17 @@ def main(argv=None) -> dict:
         "backend": jax.default_backend(), "cpu": cpu_model(), "cpu_count": os.cpu_count(),
         "load_average_start": load_start,
         "load_average_end": os.getloadavg(), "server_cycles_per_s": SERVER_CYCLES_PER_S,
-        "numpy": numpy_result, "hfojax": rows,
-        "command": " ".join([os.path.basename(sys.argv[0])] + (argv or sys.argv[1:])),
-    }
-    if args.json:
-        with open(args.json, "w") as f:
+        "numpy": numpy_result, "hfojax": rows}
+    return record(result, args.json, argv)
+
+
+def record(result: dict, path: str | None, argv=None) -> dict:
+    """`result` with the command that made it, written as JSON to `path` if one is given."""
+    result["command"] = " ".join([os.path.basename(sys.argv[0])] + (argv or sys.argv[1:]))
+    if path:
+        with open(path, "w") as f:
             json.dump(result, f, indent=1)
-        print(f"wrote {args.json}")
+        print(f"wrote {path}")
     return result
 
 

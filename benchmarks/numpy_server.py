@@ -15,7 +15,7 @@ order), with `if` where `hfojax` computes every branch and selects.
 on with shared draws), so the throughput comparison is between equal work.
 
 Random numbers come from a `numpy.random.Generator`: one call for the eight
-U(0, 1) draws of a cycle (`physics.draws`' layout), so with noise on the two
+U(0, 1) draws of a cycle (in the order of `physics.U_*`), so with noise on the two
 implementations follow the same distributions but not the same streams.
 """
 
@@ -249,7 +249,7 @@ def update_stamina(w: World, p: EnvParams) -> World:
 
 def cycle(u, w: World, command: Command, p: EnvParams):
     """One server cycle (no referee). Returns (world, (accepted, kicked, collided_ball,
-    collided_post))."""
+    collided_post, player_post)): a post hit by either, and by the player (feature 11)."""
     kind = command.kind if w.frozen <= 0 else NOOP
     player_accel = np.zeros(2)
     ball_accel = np.zeros(2)
@@ -283,7 +283,7 @@ def cycle(u, w: World, command: Command, p: EnvParams):
     w = w.replace(frozen=max(w.frozen - 1, 0))
     accepted = kind in (DASH, TURN, TACKLE) or (kind == KICK and in_reach)
     kicked = (kind == KICK and in_reach) or (kind == TACKLE and tackled)
-    return w, (accepted, kicked, collided, p_post or b_post)
+    return w, (accepted, kicked, collided, p_post or b_post, p_post)
 
 
 # ----------------------------------------------------------------------------- referee
@@ -503,7 +503,7 @@ class NumpyHFO:
         action = flat if isinstance(flat, Command) else from_flat(flat, self.n_kinds)
         prev = s.world
         command, sent, invalid = to_command(prev, action, p)
-        world, (_, kicked, collided_ball, collided_post) = cycle(u, prev, command, p)
+        world, (_, kicked, collided_ball, _, collided_post) = cycle(u, prev, command, p)
 
         goal = goal_side(prev.ball_pos, world.ball_pos, p) == 1
         out = not goal and not in_hfo_area(prev.ball_pos, p)

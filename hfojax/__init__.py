@@ -8,5 +8,14 @@ from hfojax.errors import InputError
 from hfojax.params import EnvParams, from_server_param, make_params
 from hfojax.referee import GOAL, IN_GAME, OUT_OF_BOUNDS, OUT_OF_TIME, OUTCOME_NAMES
 
+try:  # Gymnasium's ids hfojax/Soccer-v0 and hfojax/SoccerEmptyGoal-v0 (hfojax.soccer)
+    import gymnasium  # noqa: F401
+except ImportError:
+    pass
+else:
+    from hfojax import soccer
+
+    soccer.register()
+
 __all__ = ["Action", "EnvParams", "EnvState", "HFOEnv", "InputError", "from_server_param",
            "make_params", "GOAL", "IN_GAME", "OUT_OF_BOUNDS", "OUT_OF_TIME", "OUTCOME_NAMES"]

@@ -24,7 +24,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from hfojax import physics
+from hfojax import physics, rng
 from hfojax.errors import InputError
 from hfojax.features import library_kickable
 from hfojax.params import EnvParams
@@ -111,9 +111,9 @@ def from_flat(flat: jax.Array, n_kinds: int) -> Action:
 
 
 def sample_flat(key, n_kinds: int, dash_power_min: float = 0.0) -> jax.Array:
-    """A uniformly random flat output within the bounds."""
+    """A uniformly random flat output within the bounds (`hfojax.rng`'s draws of `key`)."""
     lo, hi = bounds(n_kinds, dash_power_min)
-    return jax.random.uniform(key, lo.shape, minval=lo, maxval=hi)
+    return lo + rng.uniform(rng.words(key), lo.size) * (hi - lo)
 
 
 def is_valid(action: Action):

@@ -26,12 +26,13 @@ from __future__ import annotations
 
 from typing import Any
 
-import chex
 import jax
 import jax.numpy as jnp
 from flax import struct
 
-from hfojax import actions, features, physics, referee, rewards
+from hfojax import actions, features, physics, referee, rewards, rng, spaces
+from hfojax.barrier import materialize
+from hfojax.errors import InputError
 from hfojax.params import EnvParams, make_params
 
 # HFO's placement of an offense player not given the ball (HFO trainer).
@@ -49,7 +50,7 @@ class EnvState:
     untouched: jax.Array  # int32: HFO's untouched counter
     last_sent: jax.Array  # bool: the agent library sent the previous command
     collided_ball: jax.Array  # bool: events of the step that produced this state
-    collided_post: jax.Array
+    collided_post: jax.Array  # bool: the player (not the ball) hit a post
     touched: jax.Array  # bool: the agent has been within the kickable area
     kick_rewarded: jax.Array  # bool: the hand-crafted I_kick was given
     episode_return: jax.Array  # float32
@@ -59,20 +60,20 @@ RESET_DRAWS = 5  # U(0, 1) draws of a reset: ball x, ball y, offset, agent x, ag
 
 
 def reset_world(u, params: EnvParams, body) -> physics.World:
-    """HFO's reset distribution from `RESET_DRAWS` U(0, 1) draws `u`; the body
-    angle carries over (`body`)."""
+    """HFO's reset distribution from `RESET_DRAWS` U(0, 1) draws `u` ([RESET_DRAWS, ...]);
+    the body angle carries over (`body`)."""
     half_l, half_w = params.pitch_length / 2.0, params.pitch_width / 2.0
-    ball = jnp.stack([
-        (params.ball_x_min + (params.ball_x_max - params.ball_x_min) * u[0]) * half_l,
-        params.ball_y_max * (2.0 * u[1] - 1.0) * half_w,
-    ])
+    bx = (params.ball_x_min + (params.ball_x_max - params.ball_x_min) * u[0]) * half_l
+    by = params.ball_y_max * (2.0 * u[1] - 1.0) * half_w
     n_offsets = len(AGENT_OFFSETS)
     index = jnp.minimum((u[2] * n_offsets).astype(jnp.int32), n_offsets - 1)
-    offset = jnp.asarray(AGENT_OFFSETS, jnp.float32)[index]
-    agent = ball + AGENT_SPREAD * (u[3:5] + offset)
-    agent = jnp.stack([jnp.clip(agent[0], *AGENT_X_RANGE),
-                       jnp.clip(agent[1], -AGENT_Y_MAX, AGENT_Y_MAX)])
-    return physics.make_world(agent, body, ball, params)
+    ox, oy = (jnp.asarray(o, jnp.float32)[index] for o in zip(*AGENT_OFFSETS))
+    ax = jnp.clip(bx + AGENT_SPREAD * (u[3] + ox), *AGENT_X_RANGE)
+    ay = jnp.clip(by + AGENT_SPREAD * (u[4] + oy), -AGENT_Y_MAX, AGENT_Y_MAX)
+    ball = physics.pair(bx, by)
+    rest = jnp.zeros_like(ball)
+    return physics.make_world(physics.pair(ax, ay), body, ball, params, player_vel=rest,
+                              ball_vel=rest)
 
 
 def _new_episode(world: physics.World) -> EnvState:
@@ -88,8 +89,100 @@ def observe(state: EnvState, params: EnvParams) -> jax.Array:
                              state.last_sent, params)
 
 
+def _transition(key_words, state: EnvState, action: actions.Action, params: EnvParams):
+    """One cycle and HFO's referee, no reset: (state reached, reward, terminated,
+    truncated, info, the reset's draws), of one episode or of a batch (every array's
+    batch axes last: vectors [2, ...])."""
+    # One draw of the key per step: the cycle's, then a possible reset's.
+    u = rng.uniform(key_words, physics.N_DRAWS + RESET_DRAWS)
+    prev = state.world
+    command, sent, invalid = actions.to_command(prev, action, params)
+    world, events = physics.cycle(u[:physics.N_DRAWS], prev, command, params)
+
+    goal = referee.goal_side(prev.ball_pos, world.ball_pos, params) == 1
+    out = ~goal & ~referee.in_hfo_area(prev.ball_pos, params)
+    time = state.time + 1
+    near = physics.norm(world.ball_pos - world.player_pos) < params.kickable_area
+    untouched = jnp.where(near, 0, state.untouched + 1)
+    timeout = ~goal & ~out & ((untouched > params.untouched_time) | (time > params.frames_per_trial))
+    outcome = jnp.where(goal, referee.GOAL, jnp.where(
+        out, referee.OUT_OF_BOUNDS, jnp.where(timeout, referee.OUT_OF_TIME, referee.IN_GAME)))
+
+    kickable = features.library_kickable(world, params)
+    kick_bonus = kickable & ~features.library_kickable(prev, params) & ~state.kick_rewarded
+    touched = state.touched | near
+    reward = rewards.reward(prev, world, goal=goal, kick_bonus=kick_bonus, touched=touched,
+                            first=state.time == 0, done=outcome != referee.IN_GAME, params=params)
+    stepped = EnvState(
+        world=world, time=time.astype(jnp.int32), untouched=untouched.astype(jnp.int32),
+        last_sent=sent, collided_ball=events.collided_ball, collided_post=events.player_post,
+        touched=touched, kick_rewarded=state.kick_rewarded | kick_bonus,
+        episode_return=state.episode_return + reward)
+    info = {
+        "outcome": outcome.astype(jnp.int32),
+        "episode_length": time.astype(jnp.int32),
+        "episode_return": stepped.episode_return,
+        "invalid_action": invalid.astype(jnp.int32),
+        "kicked": events.kicked,
+    }
+    return stepped, reward, goal | out, timeout, info, u[physics.N_DRAWS:]
+
+
+def _step_env(key_words, state: EnvState, action: actions.Action, params: EnvParams):
+    """`HFOEnv.step`: a transition, then HFO's reset where the episode ended (the body
+    angle carries over, as in HFO)."""
+    stepped, reward, terminated, truncated, info, u_reset = _transition(key_words, state,
+                                                                       action, params)
+    stepped, done = materialize((stepped, terminated | truncated))
+    fresh = _new_episode(reset_world(u_reset, params, stepped.world.body))
+    next_state = materialize(jax.tree.map(lambda a, b: jnp.where(done, a, b), fresh, stepped))
+    info = {**info, "final_observation": observe(stepped, params),
+            "final_state": stepped}  # the state this step reached, before any auto-reset
+    return observe(next_state, params), next_state, reward, terminated, truncated, info
+
+
+@jax.custom_batching.custom_vmap
+def _step(key, state, action, params):
+    return _step_env(rng.words(key), state, action, params)
+
+
+@_step.def_vmap
+def _step_batched(axis_size, in_batched, key, state, action, params):
+    """`vmap` of a step over episodes, computed with the episodes on the last axis.
+
+    XLA's CPU code for a batch of small vectors (a position's 2 components, the
+    59 features) is several times faster with the batch as the minor,
+    contiguous axis; the step's inputs and outputs keep the batch first.
+    """
+    key_batched, state_batched, action_batched, params_batched = in_batched
+
+    def last(x, batched):  # the batch axis moved last, or added there
+        return (jnp.moveaxis(x, 0, -1) if batched
+                else jnp.broadcast_to(x[..., None], x.shape + (axis_size,)))
+
+    if jnp.issubdtype(key.dtype, jax.dtypes.prng_key):
+        key_words = rng.words(key)  # [W, B] for a batch of typed keys
+        key_words = key_words if key_batched else last(key_words, False)
+    else:
+        key_words = last(key, key_batched)
+    state, action = jax.tree.map(last, (state, action), (state_batched, action_batched))
+    params = jax.tree.map(lambda x, b: x if not b else jnp.moveaxis(x, 0, -1), params,
+                          params_batched)
+    key_words, state, action = materialize((key_words, state, action))
+    out = _step_env(key_words, state, action, params)
+    out = jax.tree.map(lambda x: jnp.moveaxis(x, -1, 0), out)
+    return out, jax.tree.map(lambda _: True, out)
+
+
 class HFOEnv:
-    """HFO 1v0 with parametrised actions; `n_kinds` 3 (DASH, TURN, KICK) or 4 (+ TACKLE)."""
+    """HFO 1v0 with parametrised actions; `n_kinds` 3 (DASH, TURN, KICK) or 4 (+ TACKLE).
+
+    gymnax's `Environment` interface: `reset(key, params=None)` and
+    `step(key, state, action, params=None)` (auto-reset) over `reset_env` and
+    `step_env`, `default_params`, `action_space(params)` (the flat actor
+    output, `hfojax.actions`, in physical units), `observation_space(params)`,
+    `name` and `num_actions`.
+    """
 
     def __init__(self, n_kinds: int = 3):
         self.n_kinds = n_kinds
@@ -97,60 +190,54 @@ class HFOEnv:
         self.observation_dim = features.N_FEATURES
 
     @property
+    def name(self) -> str:
+        return "HFO-1v0"
+
+    @property
+    def num_actions(self) -> int:
+        """Size of a flat action: the kinds' scores, then their parameters."""
+        return self.action_dim
+
+    @property
     def default_params(self) -> EnvParams:
         return make_params()
 
-    def reset(self, key, params: EnvParams) -> tuple[jax.Array, EnvState]:
+    def action_space(self, params: EnvParams | None = None):
+        lo, hi = actions.bounds(self.n_kinds)
+        return spaces.box(lo, hi, (self.action_dim,))
+
+    def observation_space(self, params: EnvParams | None = None):
+        return spaces.box(-1.0, 1.0, (self.observation_dim,))
+
+    def _action(self, action) -> actions.Action:
+        if isinstance(action, actions.Action):
+            return action
+        shape = jnp.shape(action)
+        if shape != (self.action_dim,):
+            raise InputError(
+                f"HFOEnv.step: a flat action has shape {shape}, it must be ({self.action_dim},): "
+                f"{self.n_kinds} kind scores, then the kinds' parameters (hfojax.actions)")
+        return actions.from_flat(action, self.n_kinds)
+
+    def reset_env(self, key, params: EnvParams) -> tuple[jax.Array, EnvState]:
         """A new episode with a uniformly random body angle."""
-        u = jax.random.uniform(key, (RESET_DRAWS + 1,))
+        u = rng.uniform(rng.words(key), RESET_DRAWS + 1)
         state = _new_episode(reset_world(u[1:], params, 360.0 * u[0] - 180.0))
         return observe(state, params), state
 
-    def step(self, key, state: EnvState, action: actions.Action, params: EnvParams
+    def step_env(self, key, state: EnvState, action, params: EnvParams):
+        """One cycle with no reset: (obs, state, reward, terminated, info), the time-out
+        in `info["truncated"]`."""
+        stepped, reward, terminated, truncated, info, _ = _transition(
+            rng.words(key), state, self._action(action), params)
+        return observe(stepped, params), stepped, reward, terminated, {**info,
+                                                                      "truncated": truncated}
+
+    def reset(self, key, params: EnvParams | None = None) -> tuple[jax.Array, EnvState]:
+        return self.reset_env(key, self.default_params if params is None else params)
+
+    def step(self, key, state: EnvState, action, params: EnvParams | None = None
              ) -> tuple[jax.Array, EnvState, jax.Array, jax.Array, jax.Array, dict[str, Any]]:
-        """One cycle for an `Action`, or a flat actor output (see `hfojax.actions`)."""
-        if not isinstance(action, actions.Action):
-            chex.assert_shape(action, (self.action_dim,))
-            action = actions.from_flat(action, self.n_kinds)
-        # One RNG call per step: the cycle's draws, then a possible reset's.
-        u = jax.random.uniform(key, (physics.N_DRAWS + RESET_DRAWS,))
-        prev = state.world
-        command, sent, invalid = actions.to_command(prev, action, params)
-        world, events = physics.cycle(u[:physics.N_DRAWS], prev, command, params)
-
-        goal = referee.goal_side(prev.ball_pos, world.ball_pos, params) == 1
-        out = ~goal & ~referee.in_hfo_area(prev.ball_pos, params)
-        time = state.time + 1
-        near = physics.norm(world.ball_pos - world.player_pos) < params.kickable_area
-        untouched = jnp.where(near, 0, state.untouched + 1)
-        timeout = ~goal & ~out & ((untouched > params.untouched_time) | (time > params.frames_per_trial))
-        outcome = jnp.where(goal, referee.GOAL, jnp.where(
-            out, referee.OUT_OF_BOUNDS, jnp.where(timeout, referee.OUT_OF_TIME, referee.IN_GAME)))
-        done = outcome != referee.IN_GAME
-
-        kickable = features.library_kickable(world, params)
-        kick_bonus = kickable & ~features.library_kickable(prev, params) & ~state.kick_rewarded
-        touched = state.touched | near
-        reward = rewards.reward(prev, world, goal=goal, kick_bonus=kick_bonus, touched=touched,
-                                first=state.time == 0, done=done, params=params)
-        stepped = EnvState(
-            world=world, time=time.astype(jnp.int32), untouched=untouched.astype(jnp.int32),
-            last_sent=sent, collided_ball=events.collided_ball, collided_post=events.collided_post,
-            touched=touched, kick_rewarded=state.kick_rewarded | kick_bonus,
-            episode_return=state.episode_return + reward)
-        final_obs = observe(stepped, params)
-
-        fresh = _new_episode(reset_world(u[physics.N_DRAWS:], params, world.body))
-        next_state = jax.tree.map(lambda a, b: jnp.where(done, a, b), fresh, stepped)
-        obs = jnp.where(done, observe(fresh, params), final_obs)
-        info = {
-            "final_observation": final_obs,
-            "final_state": stepped,  # the state this step reached, before any auto-reset
-            "outcome": outcome.astype(jnp.int32),
-            "episode_length": time.astype(jnp.int32),
-            "episode_return": stepped.episode_return,
-            "invalid_action": invalid.astype(jnp.int32),
-            "kicked": events.kicked,
-        }
-        terminated = goal | out
-        return obs, next_state, reward, terminated, timeout, info
+        """One cycle for an `Action`, or a flat actor output, with auto-reset."""
+        params = self.default_params if params is None else params
+        return _step(key, state, self._action(action), params)

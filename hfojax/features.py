@@ -11,6 +11,7 @@ import jax
 import jax.numpy as jnp
 
 from hfojax import physics
+from hfojax.barrier import materialize
 from hfojax.params import EnvParams
 
 N_FEATURES = 59
@@ -35,15 +36,13 @@ BALL_SPEED_MAX_FEATURE = 5.0
 PLAYER_SPEED_MAX_FEATURE = 0.46
 
 
-def landmarks(params: EnvParams) -> jax.Array:
-    """[11, 2] landmark positions in feature order."""
+def landmarks(params: EnvParams) -> tuple[tuple, ...]:
+    """The 11 landmark positions in feature order, as (x, y) pairs."""
     gx, gy = params.pitch_length / 2.0, params.goal_width / 2.0
     w = params.pitch_width / 2.0
-    pts = [(gx, 0.0), (gx, -gy), (gx, gy), (PENALTY_BOX_X, 0.0),
-           (PENALTY_BOX_X, -PENALTY_BOX_HALF_WIDTH), (PENALTY_BOX_X, PENALTY_BOX_HALF_WIDTH),
-           (0.0, 0.0), (0.0, -w), (gx, -w), (gx, w), (0.0, w)]
-    return jnp.stack([jnp.stack([jnp.asarray(x, jnp.float32), jnp.asarray(y, jnp.float32)])
-                      for x, y in pts])
+    return ((gx, 0.0), (gx, -gy), (gx, gy), (PENALTY_BOX_X, 0.0),
+            (PENALTY_BOX_X, -PENALTY_BOX_HALF_WIDTH), (PENALTY_BOX_X, PENALTY_BOX_HALF_WIDTH),
+            (0.0, 0.0), (0.0, -w), (gx, -w), (gx, w), (0.0, w))
 
 
 def _flag(b):
@@ -59,24 +58,27 @@ def proximity(dist, params: EnvParams):
     return 2.0 * (1.0 - jnp.clip(dist / params.feature_max_dist, 0.0, 1.0)) - 1.0
 
 
-def _unit(v):
-    """v / |v|, and (1, 0) for the zero vector (whose angle is 0).
+def _unit(x, y):
+    """((x, y) / |(x, y)|, |(x, y)|), and ((1, 0), 0) for the zero vector (whose angle is 0).
 
-    v is first scaled by its largest component, so tiny vectors (whose squares
-    XLA's CPU flushes to zero) still give a unit vector.
+    The vector is first scaled by its largest component, so tiny vectors (whose
+    squares XLA's CPU flushes to zero) still give a unit vector.
     """
-    scale = jnp.max(jnp.abs(v), axis=-1, keepdims=True)
-    w = v / jnp.where(scale > 0.0, scale, 1.0)
-    length = physics.norm(w)[..., None]
-    return jnp.where(scale > 0.0, w / jnp.where(length > 0.0, length, 1.0),
-                     jnp.asarray([1.0, 0.0], jnp.float32))
+    scale = jnp.maximum(jnp.abs(x), jnp.abs(y))
+    nonzero = scale > 0.0
+    inv = 1.0 / jnp.where(nonzero, scale, 1.0)
+    wx, wy = x * inv, y * inv
+    sq = wx * wx + wy * wy  # >= 1 where nonzero
+    r = jax.lax.rsqrt(jnp.where(nonzero, sq, 1.0))
+    return (jnp.where(nonzero, wx * r, 1.0), jnp.where(nonzero, wy * r, 0.0)), scale * sq * r
 
 
-def _sin_cos_relative(v, body_unit):
-    """(sin, cos) of angle(v) - body, by vector algebra (no atan2)."""
-    u = _unit(v)
-    cross = body_unit[0] * u[..., 1] - body_unit[1] * u[..., 0]
-    return jnp.stack([cross, jnp.sum(u * body_unit, axis=-1)], axis=-1)
+def _sin_cos_relative(x, y, body_cos, body_sin):
+    """(sin, cos) of angle((x, y)) - body, by vector algebra (no atan2), each clipped
+    to [-1, 1] (the products may round one float32 step past 1)."""
+    (ux, uy), size = _unit(x, y)
+    return (jnp.clip(body_cos * uy - body_sin * ux, -1.0, 1.0),
+            jnp.clip(ux * body_cos + uy * body_sin, -1.0, 1.0)), size
 
 
 def library_kickable(world: physics.World, params: EnvParams):
@@ -87,38 +89,34 @@ def library_kickable(world: physics.World, params: EnvParams):
 
 def features(world: physics.World, collided_ball, collided_post, last_sent, params: EnvParams):
     """The 59 features of one player's observation, float32 in [-1, 1]."""
-    one = jnp.ones((), jnp.float32)
-    body_unit = physics.polar(1.0, world.body)
-    speed = physics.norm(world.player_vel)
-    vel_rel = _sin_cos_relative(world.player_vel, body_unit)
-    rel = landmarks(params) - world.player_pos
-    lm_feats = jnp.concatenate([_sin_cos_relative(rel, body_unit),
-                                proximity(physics.norm(rel), params)[:, None]], axis=-1).reshape(-1)
-    x, y = world.player_pos[0], world.player_pos[1]
+    one, minus = jnp.float32(1.0), jnp.float32(-1.0)
+    px, py = physics.split(world.player_pos)
+    bc, bs = materialize(physics.unit(world.body))
+    vx, vy = physics.split(world.player_vel)
+    (vel_sin, vel_cos), speed = _sin_cos_relative(vx, vy, bc, bs)
+    out = [one, one,                                               # 0-1
+           -vel_sin, vel_cos,                                      # 2-3: of body - angle(vel)
+           _unit_norm(speed, 0.0, PLAYER_SPEED_MAX_FEATURE),       # 4
+           bs, bc,                                                 # 5-6
+           _unit_norm(world.stamina, 0.0, params.stamina_max),     # 7
+           _flag(world.frozen > 0),                                # 8
+           _flag(collided_ball), minus, _flag(collided_post),      # 9-11
+           _flag(library_kickable(world, params))]                 # 12
+    for lx, ly in landmarks(params):                               # 13-45
+        sin_cos, dist = _sin_cos_relative(lx - px, ly - py, bc, bs)
+        out += [*sin_cos, proximity(dist, params)]
     half_l, half_w = params.pitch_length / 2.0, params.pitch_width / 2.0
-    d_lines = jnp.stack([x, half_l - x, half_w + y, half_w - y])
-    scale = jnp.stack([1.1 * half_l, 1.1 * half_l, 1.05 * params.pitch_width,
-                       1.05 * params.pitch_width])
-    lines = 1.0 - 2.0 * jnp.clip(d_lines / scale, 0.0, 1.0)
-    ball_rel = world.ball_pos - world.player_pos
-    ball_speed = physics.norm(world.ball_vel)
-    out = jnp.concatenate([
-        jnp.stack([one, one]),                                     # 0-1
-        vel_rel * jnp.asarray([-1.0, 1.0]),                        # 2-3: of body - angle(vel)
-        _unit_norm(speed, 0.0, PLAYER_SPEED_MAX_FEATURE)[None],    # 4
-        body_unit[::-1],                                           # 5-6
-        _unit_norm(world.stamina, 0.0, params.stamina_max)[None],  # 7
-        _flag(world.frozen > 0)[None],                             # 8
-        jnp.stack([_flag(collided_ball), -one, _flag(collided_post)]),  # 9-11
-        _flag(library_kickable(world, params))[None],              # 12
-        lm_feats,                                                  # 13-45
-        lines,                                                     # 46-49
-        one[None],                                                 # 50
-        _sin_cos_relative(ball_rel, body_unit),                    # 51-52
-        proximity(physics.norm(ball_rel), params)[None],           # 53
-        one[None],                                                 # 54
-        _unit_norm(ball_speed, 0.0, BALL_SPEED_MAX_FEATURE)[None],  # 55
-        _unit(world.ball_vel)[::-1],                               # 56-57
-        _flag(last_sent)[None],                                    # 58
-    ]).astype(jnp.float32)
-    return jnp.clip(out, -1.0, 1.0)  # sin / cos may round one float32 step past 1
+    for d, scale in ((px, 1.1 * half_l), (half_l - px, 1.1 * half_l),       # 46-49
+                     (half_w + py, 1.05 * params.pitch_width), (half_w - py, 1.05 * params.pitch_width)):
+        out.append(1.0 - 2.0 * jnp.clip(d / scale, 0.0, 1.0))
+    bx, by = physics.split(world.ball_pos)
+    (ball_ux, ball_uy), ball_speed = _unit(*physics.split(world.ball_vel))
+    ball_sin_cos, ball_dist = _sin_cos_relative(bx - px, by - py, bc, bs)
+    out += [one,                                                   # 50
+            *ball_sin_cos,                                         # 51-52
+            proximity(ball_dist, params),                          # 53
+            one,                                                   # 54
+            _unit_norm(ball_speed, 0.0, BALL_SPEED_MAX_FEATURE),   # 55
+            jnp.clip(ball_uy, -1.0, 1.0), jnp.clip(ball_ux, -1.0, 1.0),  # 56-57
+            _flag(last_sent)]                                      # 58
+    return jnp.stack([jnp.broadcast_to(jnp.asarray(v, jnp.float32), px.shape) for v in out])

@@ -21,10 +21,10 @@ from hfojax.params import REWARD_HAND_CRAFTED, EnvParams
 
 def distances(world: physics.World, params: EnvParams):
     """(agent-ball, ball-goal-centre) distances in feature units, 2 d / maxD."""
-    goal = jnp.stack([jnp.asarray(params.pitch_length / 2.0, jnp.float32), jnp.float32(0.0)])
     scale = 2.0 / params.feature_max_dist
     return (scale * physics.norm(world.ball_pos - world.player_pos),
-            scale * physics.norm(world.ball_pos - goal))
+            scale * physics.length(world.ball_pos[0] - params.pitch_length / 2.0,
+                                   world.ball_pos[1]))
 
 
 def reward(prev: physics.World, cur: physics.World, *, goal, kick_bonus, touched, first, done,

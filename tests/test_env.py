@@ -244,6 +244,40 @@ def test_vmapped_step_compiles_once(reset_batch):
     assert traces[0] == 1
 
 
+def test_vmapped_step_is_each_episode_step():
+    """A vmapped step (episodes on the last axis inside, hfojax.env._step_batched) gives each
+    episode what its own step gives: every output, info and final state included, and with
+    typed keys, flat actions, an unbatched key or batched parameters."""
+    n = 64
+    keys = jax.random.split(jax.random.PRNGKey(11), n)
+    _, state = jax.vmap(ENV.reset, in_axes=(0, None))(keys, P_NOISE)
+    state = state.replace(world=state.world.replace(  # the ball near the player: kicks happen
+        ball_pos=state.world.player_pos + jnp.asarray([0.5, 0.2]), frozen=jnp.arange(n) % 3))
+    flats = jax.vmap(lambda k: actions.sample_flat(k, 3))(jax.random.split(keys[0], n))
+
+    def one(k, s, a, p):
+        return STEP(k, s, a, p)
+
+    def compare(batched, singles):
+        for i, single in enumerate(singles):
+            jax.tree.map(lambda b, x: np.testing.assert_allclose(
+                np.asarray(b[i]), np.asarray(x), rtol=1e-6, atol=1e-6), batched, single)
+
+    ks = jax.random.split(jax.random.PRNGKey(12), n)
+    pick = lambda t, i: jax.tree.map(lambda x: x[i], t)  # noqa: E731
+    compare(jax.jit(jax.vmap(ENV.step, in_axes=(0, 0, 0, None)))(ks, state, flats, P_NOISE),
+            [one(ks[i], pick(state, i), flats[i], P_NOISE) for i in range(n)])
+    typed = jax.random.wrap_key_data(ks)
+    compare(jax.jit(jax.vmap(ENV.step, in_axes=(0, 0, 0, None)))(typed, state, flats, P_NOISE),
+            [one(typed[i], pick(state, i), flats[i], P_NOISE) for i in range(n)])
+    compare(jax.jit(jax.vmap(ENV.step, in_axes=(None, 0, 0, None)))(ks[0], state, flats, P_NOISE),
+            [one(ks[0], pick(state, i), flats[i], P_NOISE) for i in range(n)])
+    params = jax.tree.map(lambda x: jnp.stack([jnp.asarray(x)] * n), P_NOISE)
+    params = params.replace(noise=jnp.arange(n) % 2 == 0)
+    compare(jax.jit(jax.vmap(ENV.step))(ks, state, flats, params),
+            [one(ks[i], pick(state, i), flats[i], pick(params, i)) for i in range(n)])
+
+
 @jax.jit
 @jax.vmap
 def _sample_actions(k):
@@ -341,14 +375,24 @@ def test_ball_collision_event_feature_9():
 
 
 def test_post_collision_event_feature_11():
-    # the ball runs into the bottom post circle (52.44, 7.07), reach 0.06 + 0.085
-    s = start((30.0, 0.0), 0.0, (52.0, 7.07), ball_vel=(1.0, 0.0))
+    # the player runs into the bottom post circle (52.44, 7.07), reach 0.06 + 0.3
+    s = start((51.9, 7.07), 0.0, (30.0, 0.0), player_vel=(1.0, 0.0))
     obs, s1, _, term, _, info = step(s, NOOP_A)
     assert float(obs[11]) == 1.0 and float(obs[9]) == -1.0
     assert not bool(term) and int(info["outcome"]) == referee.IN_GAME
-    assert float(s1.world.ball_vel[0]) < 0.0  # reflected
+    assert float(s1.world.player_vel[0]) < 0.0  # reflected
     obs, *_ = step(s1, NOOP_A)
     assert float(obs[11]) == -1.0
+
+
+def test_ball_only_post_hit_sets_no_feature_11():
+    # the server's sense-body flag is the player's own collision: a ball that runs into
+    # the bottom post circle (52.44, 7.07), reach 0.06 + 0.085, sets nothing
+    s = start((30.0, 0.0), 0.0, (52.0, 7.07), ball_vel=(1.0, 0.0))
+    obs, s1, _, term, _, info = step(s, NOOP_A)
+    assert float(s1.world.ball_vel[0]) < 0.0  # reflected
+    assert float(obs[11]) == -1.0 and float(obs[9]) == -1.0
+    assert not bool(term) and int(info["outcome"]) == referee.IN_GAME
 
 
 def test_tackle_freeze_features_and_blocked_commands():

@@ -60,7 +60,7 @@ def run_both(params, world0, commands, draws, rtol=0.0):
         jcmd = physics.Command(kind=jnp.int32(kind), power=jnp.float32(power),
                                direction=jnp.float32(direction))
         jw, ev = _cycle(jnp.asarray(u, jnp.float32), jw, jcmd, params)
-        nw, (acc, kicked, coll_b, coll_p) = ns.cycle(np.asarray(u, float), nw,
+        nw, (acc, kicked, coll_b, coll_p, _) = ns.cycle(np.asarray(u, float), nw,
                                                      ns.Command(kind, power, direction), params)
         assert_worlds_close(jw, nw, where=f"at cycle {t}", rtol=rtol)
         assert (bool(ev.accepted), bool(ev.kicked), bool(ev.collided_ball),

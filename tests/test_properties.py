@@ -26,7 +26,7 @@ import pytest
 from hypothesis import HealthCheck, event, example, given, settings
 from hypothesis import strategies as st
 
-from hfojax import actions, features, physics, referee, replay
+from hfojax import actions, features, physics, referee, replay, rng
 from hfojax.actions import DASH, KICK, NOOP, TACKLE, Action
 from hfojax.env import EnvState, HFOEnv, observe
 from hfojax.params import make_params
@@ -149,6 +149,9 @@ def _step_and_cycle(key, state, action, params):
     if not isinstance(action, Action):
         action = actions.from_flat(action, ENV.n_kinds)
     command, _, _ = actions.to_command(state.world, action, params)
+    # the cycle's events from the step's own draws (hfojax.rng: the first N_DRAWS of its key)
+    _, events = physics.cycle(rng.uniform(rng.words(key), physics.N_DRAWS), state.world, command,
+                              params)
     final = info["final_state"]
     world = final.world
     noop = Action(kind=jnp.int32(NOOP), power=jnp.float32(0), direction=jnp.float32(0))
@@ -156,7 +159,7 @@ def _step_and_cycle(key, state, action, params):
     return dict(obs=obs, next=nxt, reward=reward, term=term, trunc=trunc,
                 outcome=info["outcome"], final=info["final_observation"],
                 invalid=info["invalid_action"], world=world, command_kind=command.kind,
-                collided=final.collided_ball, post=final.collided_post,
+                collided=final.collided_ball, post=events.collided_post,
                 obs_of_next=observe(nxt, params),
                 term2=term2, outcome2=info2["outcome"],
                 kickable=features.library_kickable(state.world, params),
