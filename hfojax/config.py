@@ -1,14 +1,15 @@
 """One frozen `Config` holds every hyperparameter, with its source.
 
-Sources: [P] the paper (`../shared/seed/`), [R] the authors' reference code,
-[H] Hausknecht and Stone 2016 (parametrised-action DDPG), [F] the prototype's
-findings (`../shared/spec/FINDINGS.md`), [Q] chosen here to fit a 2-core CPU.
-See `../shared/spec/ALGORITHM.md` for where [P] and [R] differ.
+Sources: [P] the paper, [R] the authors' reference code, [H] Hausknecht and
+Stone 2016 (parametrised-action DDPG), [F] the prototype's findings (a first
+implementation's learner for 2 cores), [Q] chosen here to fit a 2-core CPU.
+`docs/ALGORITHM.md` says where [P] and [R] differ.
 
 Agents are configs, not code paths (`AGENTS`): DDPG, DDPG + CE, DDPG + CE +
 RMR, and DDPG with the hand-crafted reward differ only in fields. Presets
-(`PRESETS`): `paper` (the paper's text), `reference` (the authors' code) and
-`quick` (sized for a 2-core CPU, the same task and rules). Build one with
+(`PRESETS`): `paper` (the paper's text), `reference` (the authors' code),
+`quick` (the mechanism in an hour on 2 cores) and `long` (the paper's result
+in an afternoon), all on the same task and rules. Build one with
 `make_config(preset, agent, **overrides)`; it is validated.
 """
 
@@ -166,7 +167,8 @@ AGENTS: dict[str, dict[str, Any]] = {
     "ce": dict(curiosity=True, rmr=False, reward_kind=REWARD_BINARY),
     "ce-rmr": dict(curiosity=True, rmr=True, reward_kind=REWARD_BINARY),
     # Not in the paper: CE + RMR with RND's novelty of the next state (its future work).
-    "ce-rnd-rmr": dict(curiosity=True, rmr=True, reward_kind=REWARD_BINARY, novelty="rnd"),
+    "ce-rnd-rmr": dict(curiosity=True, rmr=True, reward_kind=REWARD_BINARY, novelty="rnd",
+                       novelty_features="all"),
     "ddpg-shaped": dict(curiosity=False, rmr=False, reward_kind=REWARD_HAND_CRAFTED,
                         epsilon_schedule="linear"),
     # Not in the paper: binary-reward DDPG whose explorer is the scripted agent, epsilon
@@ -177,27 +179,85 @@ AGENTS: dict[str, dict[str, Any]] = {
 
 PRESETS: dict[str, dict[str, Any]] = {
     # The paper's text: its networks and settings; 64 parallel episodes so a GPU is busy.
-    "paper": dict(n_envs=64, updates_per_iter=64, epsilon_schedule="paper"),
+    "paper": dict(n_envs=64, updates_per_iter=64, epsilon_schedule="paper", predict_delta=False),
     # The authors' code: one episode at a time, 0.1 updates per step, batch 256, and the
     # best of 200 greedy episodes after every chunk of 50,000 steps (about 500 episodes).
     "reference": dict(
         n_envs=1, updates_per_iter=1, update_every=10, batch_size=256, replay_capacity=1_000_000,
         tau=1e-4, adam_b1=0.9, reward_scale=1.0, epsilon_schedule="reference",
-        train_iters=5_000_000, chunk_iters=50_000, select_episodes=200),
-    # A 2-core CPU: the prototype's learner [F] (256-256 networks, batch 128, 128 episodes
-    # in parallel, 4 updates per iteration = 1 update per 32 transitions). 20,000
-    # iterations: 2.56 M steps (about 25,000 binary-reward episodes, half the paper's)
-    # and 77,600 updates per round. A 128-128 predictor keeps CE's cost down. 1,024
-    # episodes at 1 update per 256 transitions ran 3x faster, and nothing learned
-    # (RESULTS.md). The reference code's selection (200 greedy episodes) after every chunk
-    # keeps a best exploiter beside the last; `hfojax reproduce` tests both.
+        train_iters=5_000_000, chunk_iters=50_000, select_episodes=200, predict_delta=False),
+    # 2 cores in an hour: the mechanism, plain DDPG never scoring where CE's explorer does.
+    # The prototype's learner [F] (128 episodes in parallel, 4 updates of batch 128 per
+    # iteration), 128-128 networks, the curiosity error over what a turn does not change;
+    # the selection of the reference code (200 greedy episodes after every chunk).
     "quick": dict(
-        n_envs=128, normalized_actions=True, hidden=(256, 256), predictor_hidden=(128, 128),
+        n_envs=128, normalized_actions=True, hidden=(128, 128), predictor_hidden=(128, 128),
         init_std=0.0, lr_actor=1e-4, lr_critic=1e-3, tau=5e-3, batch_size=128,
         replay_capacity=500_000, updates_per_iter=4, warmup_iters=600, epsilon_schedule="paper",
-        epsilon_factor=0.995, explorer_random_rate=1e-4, train_iters=20_000, chunk_iters=1_000,
-        eval_episodes=1000, select_episodes=200),
+        epsilon_factor=0.995, explorer_random_rate=1e-4, novelty_features="unturned",
+        train_iters=20_000, chunk_iters=1_000, eval_episodes=1000, select_episodes=200),
 }
+# 2 cores in an afternoon: the paper's result, `quick` with the exploiter that learns from
+# the explorer's goals (a Q per kind, advantage learning, the s' target, the explorer paid
+# for goals, a quarter of each batch from goal episodes), twice as long.
+PRESETS["long"] = {**PRESETS["quick"], **dict(
+    learner="mp-dqn", advantage_alpha=0.9, explorer_extrinsic=10.0, predict_delta=False,
+    positive_fraction=0.25, train_iters=40_000)}
+
+# Why each preset's field departs from the paper (`departures`), with the section of
+# RESULTS.md that measured it.
+DEPARTURE_REASONS = {
+    "n_envs": "the prototype's learner for 2 cores ([F]): 128 episodes in parallel",
+    "updates_per_iter": "1 update per 32 transitions ([F]); 1 per 256 learnt nothing "
+                        "(RESULTS.md, \"Why this preset: the update-to-data ratio\")",
+    "batch_size": "the prototype's learner ([F])",
+    "normalized_actions": "the actor works in [-1, 1] units, its critic's inputs of one scale",
+    "hidden": "learns as the prototype's 256-256 did at a third of the cost "
+              "(RESULTS.md, \"The networks: 128-128\")",
+    "predictor_hidden": "keeps the curiosity's cost down ([Q])",
+    "init_std": "the prototype's learner ([F])",
+    "lr_actor": "the prototype's learner ([F])",
+    "tau": "the prototype's learner ([F])",
+    "warmup_iters": "600 iterations of 128 episodes, where the reference code waits 1,000 steps",
+    "epsilon_factor": "the paper names no value; 0.995 per goal ([Q])",
+    "explorer_random_rate": "the explorer's random share falls in the shorter run ([Q])",
+    "novelty_features": "with all features no explorer scores within the preset: a turn pays "
+                        "the explorer most (RESULTS.md, \"Why Curious Exploration does not "
+                        "take off on all features\"); the paper's: --set novelty_features=all",
+    "train_iters": "sized to the preset's time on 2 cores (RESULTS.md, \"The studies\")",
+    "predict_delta": "the prototype's target s' - s ([F]), with which all 5 `quick` explorers "
+                     "scored within 20,000 iterations on the unturned features; the paper's s' "
+                     "in `long`",
+    "chunk_iters": "metrics, checkpoints and the selection every 1,000 iterations",
+    "select_episodes": "the reference code's selection of the best exploiter",
+    "learner": "a Q per kind (MP-DQN): the explorer takes off sooner (RESULTS.md, \"What the "
+               "exploiter needs to learn from goals\")",
+    "advantage_alpha": "advantage learning: the exploiter learns from the goals it is shown "
+                       "(RESULTS.md, \"What the exploiter needs to learn from goals\")",
+    "explorer_extrinsic": "a goal, which ends the explorer's stream of curiosity, pays it "
+                          "(RESULTS.md, \"What the exploiter needs to learn from goals\")",
+    "positive_fraction": "goals in every exploiter batch: 4 of 4 seeds learnt by 40,000 "
+                         "iterations where 1 of 4 did without (RESULTS.md, \"What the "
+                         "exploiter needs to learn from goals\")",
+}
+
+
+# Fields only an agent with Curious Exploration reads (the explorer and the predictor).
+CURIOSITY_FIELDS = ("predictor_hidden", "predict_delta", "novelty", "novelty_features",
+                    "predictor_lr", "predictor_updates", "explorer_random", "explorer_random_rate",
+                    "explorer_random_floor", "intrinsic_fresh", "explorer_episodic",
+                    "explorer_extrinsic", "explorer_choice")
+
+
+def departures(config: Config) -> list[tuple[str, Any, Any, str]]:
+    """(field, this config's value, the paper's, why) for each field the agent reads where
+    `config` departs from the paper preset's config for the same agent."""
+    paper = dataclasses.asdict(make_config("paper", config.agent))
+    mine = dataclasses.asdict(config)
+    unread = ("preset", "agent") + (() if config.curiosity else CURIOSITY_FIELDS)
+    return [(name, mine[name], paper[name], DEPARTURE_REASONS.get(name, "an override"))
+            for name in FIELDS if name not in unread and mine[name] != paper[name]]
+
 
 def _is_number(v: Any) -> bool:
     """An int or a float, not a bool (true would pass as 1)."""

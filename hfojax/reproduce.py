@@ -27,7 +27,7 @@ import time
 
 import numpy as np
 
-from hfojax.config import make_config, require_overrides
+from hfojax.config import departures, make_config, require_overrides
 from hfojax.errors import REFUSALS, RunError, require_int
 from hfojax.fifo_prefix import (fifo_prefix_pair, fifo_prefix_reach, read_fifo_prefix,
                                 remove_fifo_prefix)
@@ -298,6 +298,7 @@ def reproduce(preset: str, out: str, rounds: int = 5, episodes: int = 1000,
             "paper": PAPER_TABLE1.get(agent),
             "paper_mean": float(np.mean(PAPER_TABLE1[agent])) if agent in PAPER_TABLE1 else None,
             "first_goal_iteration": evaluation["first_goal_iteration"],
+            "training_goals": _training_goals(metrics),
             "train_env_steps": config.train_iters * config.n_envs,
             "train_wall_s": _train_wall_s(metrics),
             "train_platforms": run_platforms(run_dir),
@@ -315,7 +316,8 @@ def reproduce(preset: str, out: str, rounds: int = 5, episodes: int = 1000,
             + f"  ({time.perf_counter() - start:.0f} s so far)")
     wall = time.perf_counter() - start
     summary = {"preset": preset, "rounds": rounds, "test_episodes": episodes,
-               "wall_s": round(wall, 1), "agents": results}
+               "wall_s": round(wall, 1), "agents": results,
+               "departures": {a: [list(d) for d in departures(c)] for a, c in configs.items()}}
     with open(os.path.join(out, "table1.json"), "w") as f:
         json.dump(summary, f, indent=1)
     with open(os.path.join(out, "table1.md"), "w") as f:
@@ -328,6 +330,11 @@ def reproduce(preset: str, out: str, rounds: int = 5, episodes: int = 1000,
 def _fifo_prefix_iterations(task: dict) -> int:
     """The iterations CE took from CE + RMR's FIFO prefix (0: it trained alone)."""
     return branched_at(task["run_dir"]) if task.get("fifo_prefix_of") else 0
+
+
+def _training_goals(metrics: dict[int, list[dict]]) -> list[int]:
+    """Each round's goals in training episodes (metrics.csv's goals, summed over chunks)."""
+    return [sum(int(r["goals"]) for r in metrics[s]) for s in sorted(metrics)]
 
 
 def _train_wall_s(metrics: dict[int, list[dict]]) -> float:
@@ -366,6 +373,12 @@ def table_markdown(summary: dict) -> str:
                          f"{r['train_wall_s'] / 60:.1f} min"))
         if "best" in r:
             lines.append(row("", "best kept", r["best"], "", "", ""))
+    lines += ["", "| agent | first training goal, iteration per round | training goals per round |",
+              "|---|---|---|"]
+    for r in summary["agents"].values():
+        first = " ".join(str(g) if g >= 0 else "-" for g in r["first_goal_iteration"])
+        lines.append(f"| {r['label']} | {first} | "
+                     f"{' '.join(f'{g:,}' for g in r['training_goals'])} |")
     platforms = sorted({str(p) for r in summary["agents"].values()
                         for p in r["train_platforms"]})
     lines += ["", f"Trained on: {'; '.join(platforms)} (the CPU kind and JAX's version move "
@@ -379,7 +392,25 @@ def table_markdown(summary: dict) -> str:
         lines += ["", "last: the exploiter at the end of training (the paper's text). best kept: "
                   "the one that scored most in the selection episodes after each chunk (the "
                   "reference code's protocol), tested on the same test episodes."]
+    lines += _departures_markdown(summary.get("departures", {}), summary["agents"])
     return "\n".join(lines) + "\n"
+
+
+def _departures_markdown(by_agent: dict, agents: dict) -> list[str]:
+    """Where the study's configs depart from the paper's, each field once with the agents
+    it applies to, and why (`config.departures`)."""
+    rows: dict = {}
+    for agent, items in by_agent.items():
+        for name, value, paper, why in items:
+            rows.setdefault((name, repr(value), repr(paper), why), []).append(agents[agent]["label"])
+    if not rows:
+        return []
+    lines = ["", "Departures from the paper's settings (the `paper` preset):", "",
+             "| field | here | paper | agents | why |", "|---|---|---|---|---|"]
+    for (name, value, paper, why), labels in rows.items():
+        who = "all" if len(labels) == len(agents) else ", ".join(labels)
+        lines.append(f"| `{name}` | {value} | {paper} | {who} | {why} |")
+    return lines
 
 
 def figures(out: str, agents) -> None:

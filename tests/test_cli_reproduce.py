@@ -49,6 +49,34 @@ def test_reproduce_one_round(reproduced):
         assert os.path.getsize(os.path.join(out, name)) > 0
 
 
+def test_table_gives_training_goals_first_goals_and_the_departures(reproduced):
+    table = json.loads(Path(reproduced, "table1.json").read_text())
+    text = Path(reproduced, "table1.md").read_text()
+    for agent, r in table["agents"].items():
+        metrics = [line.split(",") for line in
+                   Path(reproduced, agent, "metrics.csv").read_text().splitlines()]
+        goals = metrics[0].index("goals")
+        assert r["training_goals"] == [sum(int(row[goals]) for row in metrics[1:])]
+        assert len(r["first_goal_iteration"]) == 1
+    assert "| agent | first training goal, iteration per round | training goals per round |" in text
+    # the quick preset's curiosity error leaves out what a turn changes: a departure, named
+    fields = {d[0]: d for d in table["departures"]["ce-rmr"]}
+    assert fields["novelty_features"][1:3] == ["unturned", "all"]
+    assert "novelty_features" not in {d[0] for d in table["departures"]["ddpg"]}  # no curiosity
+    assert "| `novelty_features` | 'unturned' | 'all' | DDPG + CE, DDPG + CE + RMR |" in text
+    assert "--set novelty_features=all" in text
+
+
+@pytest.mark.parametrize("preset", ["quick", "long"])
+def test_presets_train_a_few_iterations(preset, tmp_path):
+    out = str(tmp_path / preset)
+    assert cli.main(["train", "--preset", preset, "--agent", "ce-rmr", "--out", out, "--seeds", "1",
+                     *sets({**TINY, "train_iters": 40, "hidden": [16]})]) == 0
+    config = json.loads(Path(out, "config.json").read_text())["config"]
+    assert config["preset"] == preset and config["novelty_features"] == "unturned"
+    assert config["learner"] == ("mp-dqn" if preset == "long" else "p-ddpg")
+
+
 def test_reproduce_in_worker_processes_gives_the_same_numbers(reproduced, tmp_path, capsys):
     out = str(tmp_path / "jobs")
     assert cli.main(["reproduce", "--out", out, "--jobs", "2", "--agents", "ddpg", "ce",

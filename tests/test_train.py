@@ -145,7 +145,7 @@ def test_novelty_features_choose_the_unscored_features(choice):
 
 
 @pytest.mark.parametrize("agent,overrides", [
-    ("ce-rnd-rmr", {"novelty": "rnd"}), ("ce-rmr", {"novelty": "icm"}),
+    ("ce-rnd-rmr", {"novelty": "rnd"}), ("ce-rmr", {"novelty": "icm", "novelty_features": "all"}),
     ("ce-rmr", {"novelty_features": "unrotated"})])
 def test_novelty_agent_trains_with_finite_losses(agent, overrides):
     cfg = make_config("quick", agent, **{**TINY, "train_iters": 60, **overrides})
