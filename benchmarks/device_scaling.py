@@ -22,10 +22,10 @@ def one(seeds: int, devices: int, iters: int) -> dict:
     import jax.numpy as jnp
 
     from hfojax.config import make_config
-    from hfojax.runner import Run
+    from hfojax.training_run import TrainingRun
 
     cfg = make_config("quick", "ce-rmr", warmup_iters=0)
-    run = Run(cfg, "unused", seeds, devices=devices)
+    run = TrainingRun(cfg, "unused", seeds, devices=devices)
     state = run.fresh_state()
     start = run.trainer.learn_start
     state, m = run._chunk(state, jnp.int32(start), iters)

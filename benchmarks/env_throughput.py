@@ -15,6 +15,10 @@ per-call dispatch is included; with `--steps` exactly one call is timed).
 NumPy: `benchmarks/numpy_server.py`, the same rules one episode at a time in
 a Python loop (as a server-style loop runs), `--numpy-steps` cycles once.
 
+Vector env: Gymnasium's `make_vec("hfojax/Soccer-v0", num_envs=batch)` (with
+Gymnasium installed), one `step` call per cycle of the batch, random NumPy
+actions in and NumPy arrays out, for `--seconds`.
+
 The real soccer server runs about 3,500 cycles/s for one player in
 synchronous mode (`SERVER_CYCLES_PER_S`); the table gives both ratios.
 """
@@ -106,6 +110,33 @@ def bench_hfojax(batch: int, steps: int | None, seconds: float, seed: int = 0) -
             "compile_and_first_call_s": compile_s}
 
 
+def bench_vector_env(batch: int, seconds: float, seed: int = 0) -> dict | None:
+    """Gymnasium's vector env `hfojax/Soccer-v0` (`gymnasium.make_vec`): one `step` per call,
+    NumPy actions in (uniform within gym-soccer's bounds, drawn on the host), NumPy out;
+    None without Gymnasium."""
+    try:
+        import gymnasium
+    except ImportError:
+        return None
+    import numpy as np
+
+    envs = gymnasium.make_vec("hfojax/Soccer-v0", num_envs=batch)
+    envs.reset(seed=seed)
+    rng = np.random.default_rng(seed)
+
+    def action():
+        return (rng.integers(0, 3, batch), rng.uniform([0, -180], [100, 180], (batch, 2)),
+                rng.uniform(-180, 180, (batch, 1)), rng.uniform([0, -180], [100, 180], (batch, 2)))
+
+    envs.step(action())  # compile
+    calls, t0 = 0, time.perf_counter()
+    while (elapsed := time.perf_counter() - t0) < seconds or calls == 0:
+        envs.step(action())
+        calls += 1
+    elapsed = time.perf_counter() - t0
+    return {"calls": calls, "seconds": elapsed, "steps_per_s": batch * calls / elapsed}
+
+
 def bench_numpy(steps: int, seed: int = 0) -> dict:
     params = make_params()
     t0 = time.perf_counter()
@@ -124,6 +155,8 @@ def main(argv=None) -> dict:
     parser.add_argument("--seconds", type=float, default=1.5,
                         help="minimum timed span per batch size without --steps")
     parser.add_argument("--numpy-steps", type=int, default=20_000)
+    parser.add_argument("--no-vector-env", dest="vector_env", action="store_false",
+                        help="skip Gymnasium's vector env (hfojax/Soccer-v0, NumPy in and out)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--json", default=None, help="write the figures to this file")
     args = parser.parse_args(argv)
@@ -141,17 +174,19 @@ def main(argv=None) -> dict:
 
     rows = []
     header = (f"{'batch':>7} {'hfojax steps/s':>15} {'NumPy steps/s':>14} {'x NumPy':>9} "
-              f"{'x server':>9} {'scan':>5} {'calls':>5} {'compile s':>9}")
+              f"{'x server':>9} {'scan':>5} {'calls':>5} {'compile s':>9} {'vector env/s':>13}")
     print(header)
     print("-" * len(header))
     for batch in args.batches:
         r = bench_hfojax(batch, args.steps, args.seconds, args.seed)
         r["ratio_numpy"] = r["steps_per_s"] / np_rate
         r["ratio_server"] = r["steps_per_s"] / SERVER_CYCLES_PER_S
+        r["vector_env"] = bench_vector_env(batch, args.seconds, args.seed) if args.vector_env else None
         rows.append(r)
+        vector = f"{r['vector_env']['steps_per_s']:>13,.0f}" if r["vector_env"] else f"{'-':>13}"
         print(f"{batch:>7} {r['steps_per_s']:>15,.0f} {np_rate:>14,.0f} {r['ratio_numpy']:>9.1f} "
               f"{r['ratio_server']:>9.1f} {r['scan_steps']:>5} {r['calls']:>5} "
-              f"{r['compile_and_first_call_s']:>9.1f}", flush=True)
+              f"{r['compile_and_first_call_s']:>9.1f} {vector}", flush=True)
 
     result = {
         "jax_version": jax.__version__, "devices": [str(d) for d in devices],

@@ -15,7 +15,7 @@ import jax
 
 from hfojax import HFOEnv, make_params
 from hfojax.actions import sample_flat
-from hfojax.rollout import make_rollout, summary
+from hfojax.policy_episodes import make_episodes, summary
 
 N_KINDS = 3
 
@@ -31,7 +31,7 @@ def main():
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args()
     params = make_params()
-    run = make_rollout(HFOEnv(N_KINDS), policy, args.episodes,
+    run = make_episodes(HFOEnv(N_KINDS), policy, args.episodes,
                        max_episode_steps=params.frames_per_trial + 1)
     start = time.perf_counter()
     result = summary(run(jax.random.PRNGKey(args.seed), params))

@@ -28,12 +28,12 @@ import numpy as np
 
 from hfojax.config import REWARD_BINARY
 from hfojax.errors import RunError
-from hfojax.reproduce import read_metrics
-from hfojax.runner import Run
+from hfojax.report import read_metrics
+from hfojax.training_run import TrainingRun
 
 
 def composition(run_dir: str, bands: list[int]) -> list[dict]:
-    run = Run.open(run_dir)
+    run = TrainingRun.open(run_dir)
     c = run.config
     if c.reward_kind != REWARD_BINARY:
         raise RunError(f"{run_dir}: reward_kind {c.reward_kind}: only a binary-reward run's "

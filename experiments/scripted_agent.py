@@ -12,7 +12,7 @@ import json
 import jax
 
 from hfojax import HFOEnv, make_params
-from hfojax.rollout import make_rollout, summary
+from hfojax.policy_episodes import make_episodes, summary
 from hfojax.scripted import N_KINDS, policy
 
 
@@ -23,7 +23,7 @@ def main():
     parser.add_argument("--deterministic", action="store_true", help="noise off")
     args = parser.parse_args()
     params = make_params(noise=not args.deterministic)
-    run = make_rollout(HFOEnv(N_KINDS), policy, args.episodes,
+    run = make_episodes(HFOEnv(N_KINDS), policy, args.episodes,
                        max_episode_steps=params.frames_per_trial + 1)
     result = summary(run(jax.random.PRNGKey(args.seed), params))
     print(json.dumps(result, indent=1))

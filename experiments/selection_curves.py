@@ -20,8 +20,8 @@ import argparse
 import json
 import os
 
-from hfojax.reproduce import LABELS, PAPER_TABLE1, read_metrics
-from hfojax.rundir import METRIC_COLUMNS, METRICS
+from hfojax.report import LABELS, PAPER_TABLE1, read_metrics
+from hfojax.run_files import METRIC_COLUMNS, METRICS
 
 SELECTION = "select_success"
 CURVE_COLUMNS = tuple(c for c in METRIC_COLUMNS if c not in ("seed", "chunk", "iteration"))

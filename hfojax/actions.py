@@ -12,7 +12,7 @@ scores with that kind's parameters. `n_kinds` = 3 is the paper's and the
 reference code's space (8 outputs); 4 adds TACKLE (10 outputs).
 
 The agent library (librcsc) rewrites commands before the server sees them
-(`../shared/spec/HFO_DOMAIN.md`, end of "One cycle"): kick power clamped to
+(`docs/HFO_DOMAIN.md`, "The agent library's rewrite"): kick power clamped to
 [0, 100]; a turn's moment multiplied by (1 + inertia_moment * speed) and
 clamped to the server's range; no command at all for a KICK when the ball is
 not kickable by the library's test, or while the player is frozen.

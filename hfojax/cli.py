@@ -1,8 +1,7 @@
 """The `hfojax` command: train, evaluate, reproduce (the paper's Table 1), render.
 
     hfojax train --agent ce-rmr --preset quick --seeds 5 --out runs/ce-rmr
-    hfojax train --resume runs/ce-rmr
-    hfojax train --branch runs/ce-rmr --out runs/ce-rmr-al --set advantage_alpha=0.9
+    hfojax train --resume runs/ce-rmr [--set train_iters=N]
     hfojax evaluate runs/ce-rmr --episodes 1000 [--model best]
     hfojax reproduce --preset quick --out runs/quick
     hfojax render runs/ce-rmr --episodes 3 --out agent.gif [--model best]
@@ -19,8 +18,7 @@ import json
 import os
 import sys
 
-from hfojax.config import (AGENTS, FIELDS, NETWORKS, PRESETS, SWAPPABLE, for_agent,
-                           make_config, require_overrides)
+from hfojax.config import AGENTS, FIELDS, PRESETS, make_config, require_overrides
 
 
 class CliError(Exception):
@@ -51,7 +49,7 @@ def _positive(text: str) -> int:
     return value
 
 
-def _overrides_from(args, base=None) -> dict:
+def overrides_from(args, base=None) -> dict:
     """Config fields: `base`'s, then --config's JSON file's, then --set's (which win)."""
     overrides, file_values = dict(args.set or []), {}
     if args.config:
@@ -69,80 +67,47 @@ def _overrides_from(args, base=None) -> dict:
 
 
 def _config_from(args):
-    return make_config(args.preset, args.agent, **_overrides_from(args))
+    return make_config(args.preset, args.agent, **overrides_from(args))
 
 
-def _changed_config(run_dir: str, args):
-    """The config of the run in `run_dir` with this command's --set / --config changes."""
-    from hfojax.rundir import read_config
+def _resumed_config(run_dir: str, args):
+    """The config of the run in `run_dir` with this command's --set / --config changes
+    (`TrainingRun` refuses all but train_iters)."""
+    from hfojax.run_files import read_config
 
     config, _, _ = read_config(run_dir)
-    if args.preset and args.preset != config.preset:
-        raise CliError(f"--preset {args.preset}: {run_dir} keeps its preset ({config.preset}); "
-                       f"change its fields with --set")
-    if args.agent and args.agent != config.agent:  # the agent's own fields with its name
-        config = for_agent(config, args.agent)
+    for flag in ("preset", "agent"):
+        if getattr(args, flag) and getattr(args, flag) != getattr(config, flag):
+            raise CliError(f"--{flag} {getattr(args, flag)}: {run_dir} keeps its {flag} "
+                           f"({getattr(config, flag)})")
     base = {k: v for k, v in dataclasses.asdict(config).items() if k not in ("agent", "preset")}
-    return make_config(config.preset, config.agent, **_overrides_from(args, base))
+    return make_config(config.preset, config.agent, **overrides_from(args, base))
 
 
 def cmd_train(args) -> int:
-    from hfojax.rundir import EXTENDABLE, branched_at, holds_run, read_config
-    from hfojax.runner import Run
+    from hfojax.run_files import holds_run, read_config
+    from hfojax.training_run import TrainingRun
 
-    starts = [f"--{n}" for n in ("resume", "branch", "from_fifo_prefix") if getattr(args, n)]
-    if len(starts) > 1:
-        raise CliError(f"{' and '.join(starts)} exclude each other")
-    if args.networks_from and not args.branch:
-        raise CliError("--networks-from goes with --branch DIR (the run whose replay and "
-                       "episodes it keeps)")
-    if args.networks and not args.networks_from:
-        raise CliError("--networks goes with --networks-from RUN (the run they come from)")
-    if args.rekey is not None and not args.branch:
-        raise CliError("--rekey goes with --branch DIR (the run whose state it keeps)")
-    if args.keep_fifo_prefix and (args.branch or args.from_fifo_prefix):
-        raise CliError("--keep-fifo-prefix is for a run from iteration 0 (or its --resume)")
-    if starts and (args.seeds is not None or args.seed is not None):
-        raise CliError(f"{starts[0]} takes the seeds of the run it starts from: no --seeds "
-                       f"or --seed")
-    if args.resume:  # Run refuses every change but train_iters
+    if args.resume:
+        if args.seeds is not None or args.seed is not None:
+            raise CliError("--resume takes the seeds of the run it resumes: no --seeds or --seed")
         _, seeds, seed = read_config(args.resume)
-        return Run(_changed_config(args.resume, args), args.resume, seeds, seed,
-                   args.devices, keep_fifo_prefix=args.keep_fifo_prefix).train(resume=True)
+        return TrainingRun(_resumed_config(args.resume, args), args.resume, seeds, seed,
+                           args.devices).train(resume=True)
     if not args.out:
         raise CliError("train needs --out DIR (or --resume DIR)")
-    if args.branch:
-        run = Run.branch(args.branch, _changed_config(args.branch, args), args.out,
-                         args.devices, networks_from=args.networks_from,
-                         networks=args.networks or NETWORKS, rekey=args.rekey)
-        print(f"branched {args.branch} into {args.out}")
-        return run.train(resume=True)
-    if args.from_fifo_prefix:
-        if args.config or args.preset or args.agent not in (None, "ce") or \
-                set(dict(args.set or [])) - EXTENDABLE:
-            raise CliError("--from-fifo-prefix trains DDPG + CE with the source run's config "
-                           "(up to the prefix the two are one computation): no --config, "
-                           "--preset, other --agent or --set but train_iters")
-        args.agent = "ce"
-        run = Run.from_fifo_prefix(args.from_fifo_prefix,
-                                   _changed_config(args.from_fifo_prefix, args),
-                                   args.out, args.devices)
-        print(f"started {args.out} at iteration {branched_at(args.out)} of "
-              f"{args.from_fifo_prefix}'s FIFO prefix")
-        return run.train(resume=True)
     args.agent, args.preset = args.agent or "ce-rmr", args.preset or "quick"
     config = _config_from(args)
     if holds_run(args.out):
         raise CliError(f"{args.out} already holds a run; use --resume {args.out} or another --out")
     seeds, seed = args.seeds or 1, args.seed or 0
-    run = Run(config, args.out, seeds, seed, args.devices,  # checks --devices
-              keep_fifo_prefix=args.keep_fifo_prefix)
+    run = TrainingRun(config, args.out, seeds, seed, args.devices)  # checks --devices
     print(f"training {seeds} seed(s) of {config.agent} ({config.preset}) into {args.out}")
     return run.train()
 
 
 def cmd_evaluate(args) -> int:
-    from hfojax.runner import evaluate_run
+    from hfojax.training_run import evaluate_run
 
     result = evaluate_run(args.run_dir, args.episodes, model=args.model)
     selected = result.get("selected_iteration")
@@ -162,11 +127,11 @@ def _default_jobs(n_agents: int) -> int:
 
 
 def cmd_reproduce(args) -> int:
-    from hfojax.reproduce import reproduce
+    from hfojax.study import reproduce
 
     jobs = args.jobs or _default_jobs(len(args.agents))
     reproduce(args.preset, args.out, rounds=args.rounds, episodes=args.episodes,
-              agents=args.agents, overrides=_overrides_from(args), devices=args.devices,
+              agents=args.agents, overrides=overrides_from(args), devices=args.devices,
               jobs=jobs)
     return 0
 
@@ -176,7 +141,7 @@ def cmd_render(args) -> int:
     import numpy as np
 
     from hfojax import render
-    from hfojax.runner import Run
+    from hfojax.training_run import TrainingRun
     from hfojax.train import greedy_policy
 
     folder = os.path.dirname(os.path.abspath(args.out))
@@ -184,7 +149,7 @@ def cmd_render(args) -> int:
         raise CliError(f"--out {args.out}: must name a .gif file")
     if not os.path.isdir(folder):
         raise CliError(f"--out {args.out}: no directory {folder}")
-    run = Run.open(args.run_dir)
+    run = TrainingRun.open(args.run_dir)
     if not 0 <= args.seed_index < run.seeds:
         raise CliError(f"--seed-index {args.seed_index} is not in [0, {run.seeds - 1}]")
     config = run.config
@@ -221,8 +186,7 @@ def build_parser() -> argparse.ArgumentParser:
         p.add_argument("--set", action="append", type=parse_override, metavar="FIELD=VALUE",
                        help="override one Config field (JSON value), repeatable")
         p.add_argument("--config", metavar="FILE.json",
-                       help="a JSON object of Config fields (--set wins over it), e.g. "
-                            "experiments/setting_unturned.json")
+                       help="a JSON object of Config fields (--set wins over it)")
 
     def config_args(p, defaults: bool):
         p.add_argument("--agent", choices=sorted(AGENTS), default="ce-rmr" if defaults else None)
@@ -245,30 +209,6 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--resume", metavar="DIR",
                    help="continue a run from its last checkpoint; with --set train_iters=N, "
                         "train it to N iterations")
-    p.add_argument("--branch", metavar="DIR",
-                   help="start a new run (--out) from DIR's last checkpoint, with --set changes "
-                        "that keep the training state's shapes (seeds from DIR); --agent ce "
-                        "branches a ce-rmr run into FIFO replay of what its buffer holds, "
-                        "--agent ce-rmr a ce run into RMR replay")
-    p.add_argument("--networks-from", metavar="RUN",
-                   help="(with --branch) the branch's exploiter, explorer, predictor and best "
-                        "model are RUN's, at the same iteration; its replay, episodes under "
-                        "way, epsilon and key are DIR's")
-    p.add_argument("--networks", type=lambda text: tuple(text.split(",")), metavar="NAMES",
-                   help="(with --networks-from) only these of RUN's learners, their halves "
-                        "or the halves' parts (weights, target, Adam state), comma-separated "
-                        f"({','.join(SWAPPABLE)}); the best model comes with the exploiter's "
-                        "actor's weights")
-    p.add_argument("--rekey", type=int, metavar="N",
-                   help="(with --branch) fold N into every seed's training key: DIR's state, "
-                        "other random draws from there on (what chance alone makes of it)")
-    p.add_argument("--keep-fifo-prefix", action="store_true",
-                   help="(an RMR run with the binary reward) keep the last checkpoint at which "
-                        "its replay is still FIFO's, where --from-fifo-prefix starts CE")
-    p.add_argument("--from-fifo-prefix", metavar="DIR",
-                   help="start DDPG + CE (--out) at the FIFO prefix that DIR's CE + RMR run "
-                        "kept: the two are one computation up to there (DIR's config and "
-                        "seeds; --set train_iters=N trains to N)")
     p.add_argument("--devices", default=1, metavar="all|N",
                    help="shard the seeds (or, for one seed, the environments) over devices")
     p.set_defaults(func=cmd_train)

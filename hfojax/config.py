@@ -29,118 +29,152 @@ NOVELTIES = ("forward", "rnd", "icm")
 NOVELTY_FEATURES = tuple(features.NOVELTY_UNSCORED)
 LEARNERS = ("p-ddpg", "mp-dqn")
 EXPLORER_CHOICES = ("step", "episode")
-NETWORKS = ("exploiter", "explorer", "predictor")  # train.TrainState's learners
-# a DDPG learner's half's parts, as ddpg.AgentState's fields: its weights, target, Adam state
-PARTS = {"params": "{}_params", "target": "target_{}_params", "opt": "{}_opt_state"}
-# the learners, the DDPG learners' halves (each with all its parts) and the parts alone
-SWAPPABLE = NETWORKS + tuple(f"{learner}.{half}{part}" for learner in ("exploiter", "explorer")
-                             for half in ("actor", "critic")
-                             for part in ("", *(f".{p}" for p in PARTS)))
-
-
 @dataclasses.dataclass(frozen=True)
 class Config:
+    """Every hyperparameter of a run, in groups; each field's source in brackets."""
+
     preset: str = "quick"
+    """The preset it was made from (`PRESETS`)."""
     agent: str = "ce-rmr"
-    # --- agent (AGENTS) ---
-    curiosity: bool = True  # [P] Curious Exploration: predictor + explorer
-    rmr: bool = True  # [P] Return-based Memory Restoration replay
-    # Not in the paper, a diagnosis: without curiosity, the explorer's share of the steps
-    # (epsilon) plays the scripted agent (hfojax.scripted) instead of uniform random actions
-    scripted_explorer: bool = False
-    reward_kind: int = REWARD_BINARY  # [P] binary; hand-crafted: [H]
-    reward_scale: float = 5.0  # [P] r = 5 I_goal; [R] 1
-    epsilon_schedule: str = "paper"  # [P] x factor per rewarded step; [R] -0.001; [H] linear
-    # --- environment: the paper's task and rules ---
-    n_envs: int = 128  # parallel episodes per seed [Q]
-    n_kinds: int = 3  # [P][R] DASH, TURN, KICK
-    dash_power_min: float = 0.0  # [P][R] dash power in [0, 100]
-    frames_per_trial: int = 500  # [P]
-    untouched_time: int = 100  # HFO default
-    noise: bool = True  # HFO default
-    terminal_on_timeout: bool = True  # [R][H] every episode end is terminal
-    normalized_actions: bool = False  # [Q] actor works in [-1, 1] units (actions.denormalize)
-    # --- networks ---
-    hidden: tuple = (1024, 512, 256, 128)  # [P][H]
-    activation: str = "leaky_relu"  # [P][H] slope 0.01
-    init_std: float = 0.01  # [P][H] N(0, 0.01) weights, zero biases
-    predictor_hidden: tuple = (1024, 512, 256, 128)  # [P] (same MLP shape)
-    predict_delta: bool = True  # [F] s' - s; [P][R] s', which takes off sooner here (RESULTS.md)
-    # [P] forward model P(s, a); "rnd": Burda et al. 2018; "icm": Pathak et al. 2017 (ALGORITHM.md)
-    novelty: str = "forward"
-    # [P] "all": the forward model's error counts every feature. Not in the paper:
-    # "unrotated" skips the 26 body-relative angle features, which a turn rotates all at
-    # once (features.BODY_RELATIVE_ANGLES); "unturned" also the body angle, so every
-    # feature a turn changes (features.TURNED; RESULTS.md, "What was tried")
-    novelty_features: str = "all"
-    # --- DDPG ---
-    # [P][H] parametrised-action DDPG; "mp-dqn": not in the paper, a Q per discrete action
-    # (Bester et al. 2019, Multi-Pass DQN), the kind picked by the critic (hfojax.ddpg)
+    """The agent (`AGENTS`): which of the fields below it sets."""
+
+    # --- the agent: which parts of the learning system it has (`AGENTS`) ---
+    curiosity: bool = True
+    """[P] Curious Exploration: a predictor and an explorer DDPG paid by its error."""
+    rmr: bool = True
+    """[P] Return-based Memory Restoration replay (else FIFO)."""
+    reward_kind: int = REWARD_BINARY
+    """[P] 0: the binary goal reward; 1: the hand-crafted reward [H]."""
+    reward_scale: float = 5.0
+    """[P] r = reward_scale * I_goal; [R] 1."""
+
+    # --- the environment: the paper's task and rules ---
+    n_envs: int = 128
+    """[Q] Episodes played in parallel per seed."""
+    n_kinds: int = 3
+    """[P][R] Discrete actions: DASH, TURN, KICK (4: + TACKLE)."""
+    dash_power_min: float = 0.0
+    """[P][R] The actor's dash power range starts here (up to 100)."""
+    frames_per_trial: int = 500
+    """[P] An episode ends after this many cycles."""
+    untouched_time: int = 100
+    """HFO's default: an episode ends after this many cycles without a touch."""
+    noise: bool = True
+    """HFO's default: the server's movement, turn and kick noise."""
+    terminal_on_timeout: bool = True
+    """[R][H] Every episode end is terminal for the critics' targets."""
+
+    # --- the learner: parametrised-action DDPG (Hausknecht and Stone 2016) ---
     learner: str = "p-ddpg"
-    lr_actor: float = 1e-3  # [P]
-    lr_critic: float = 1e-3  # [P]
-    adam_b1: float = 0.95  # [P]; [R] torch default 0.9
+    """[P][H] 'p-ddpg'; 'mp-dqn': a Q per discrete action (Bester et al. 2019)."""
+    hidden: tuple = (1024, 512, 256, 128)
+    """[P][H] Hidden layer sizes of the actors and critics."""
+    activation: str = "leaky_relu"
+    """[P][H] 'leaky_relu' (slope 0.01), 'relu' or 'tanh'."""
+    init_std: float = 0.01
+    """[P][H] Weights drawn from N(0, init_std); biases zero (0: the default init)."""
+    normalized_actions: bool = False
+    """[Q] The actor works in [-1, 1] units (`actions.denormalize`)."""
+    lr_actor: float = 1e-3
+    """[P] The actor's Adam learning rate."""
+    lr_critic: float = 1e-3
+    """[P] The critic's Adam learning rate."""
+    adam_b1: float = 0.95
+    """[P] Adam's beta 1; [R] 0.9."""
     adam_b2: float = 0.999
-    clip_norm: float = 10.0  # [H]
-    tau: float = 1e-3  # [H]; [R] 1e-4
-    gamma: float = 0.99  # [H]
-    beta: float = 0.2  # [H] mixed MC / TD target
-    # Not in the paper: clipped double Q (Fujimoto et al. 2018, TD3) for both DDPGs, against
-    # the critic's overestimation; it made neither learner steady (RESULTS.md, "Which
-    # learner settings help")
-    twin_critics: bool = False
-    # Not in the paper: advantage learning for the exploiter's critic (Bellemare et al. 2016),
-    # y - alpha (Q'(s, mu'(s)) - Q'(s, a)), to widen its action gap; 0: off (hfojax.ddpg)
-    advantage_alpha: float = 0.0
-    # Not in the paper: the exploiter's critic target is at least a memory's return where it
-    # scored, y = max(y, R) for R > 0 (lower-bound Q: He et al. 2017; Oh et al. 2018), so one
-    # goal episode's value reaches its first step at once (hfojax.ddpg); false: off
-    return_bound: bool = False
-    # Not in the paper: this share of the exploiter's batch is drawn from the memories with a
-    # positive Monte Carlo return (with the binary reward: of episodes that scored), so a few
-    # goals weigh in every update; each such memory is the first of `positive_tries` uniform
-    # draws that has one, else the uniform draw stays (hfojax.replay.sample_positive); the
-    # exploiter's losses and q in metrics.csv are then those of the mixed batch; 0: off
-    positive_fraction: float = 0.0
-    positive_tries: int = 1024
-    predictor_lr: float = 1e-3  # [R]
-    # Not in the paper: predictor Adam steps per update round, the first on the DDPGs' batch,
-    # each other on a batch of its own (hfojax.train), for the predictor to learn the turn's
-    # rotation sooner; 8 did not take the explorer off sooner (RESULTS.md, "What was tried")
-    predictor_updates: int = 1
-    batch_size: int = 32  # [H]; [R] 256
-    replay_capacity: int = 500_000  # [H]; [R] 1e6
-    rmr_alpha: float = 1.0  # [P] f = exp(-alpha * return)
-    # --- schedule of one training iteration: every env steps once, then updates ---
-    updates_per_iter: int = 64  # updates (exploiter, explorer, predictor) per iteration
-    update_every: int = 1  # iterations between update rounds (for ratios below 1 / n_envs)
-    warmup_iters: int = 1000  # [R] 1000 steps of explorer-only acting, no training
-    # --- exploration ---
-    epsilon_start: float = 1.0  # [R][H]
-    epsilon_floor: float = 0.1  # [R][H]
-    epsilon_factor: float = 0.999  # [P] "a constant factor" (value not given)
-    epsilon_decrement: float = 1e-3  # [R]
-    epsilon_anneal_updates: int = 10_000  # [H] 1.0 -> 0.1 over 10,000 updates
-    explorer_random: bool = True  # [R] explorer plays random with prob max(0.1, 1 - 3e-5 n)
-    explorer_random_rate: float = 3e-5  # [R]
-    explorer_random_floor: float = 0.1  # [R]
-    intrinsic_fresh: bool = False  # [R] stored at collection; True: recomputed when sampled
-    # [P][R] every episode end stops the intrinsic return. False: non-episodic, as Burda et al.
-    # 2018 (RND, sec. 2.3) argue: the explorer bootstraps through episode ends (pure TD, beta 0)
+    """Adam's beta 2."""
+    clip_norm: float = 10.0
+    """[H] Gradient norm clip."""
+    tau: float = 1e-3
+    """[H] Soft target update rate; [R] 1e-4."""
+    gamma: float = 0.99
+    """[H] Discount."""
+    beta: float = 0.2
+    """[H] Share of the Monte Carlo return in the critic's mixed target."""
+    batch_size: int = 32
+    """[H] Memories per update; [R] 256."""
+
+    # --- curiosity: the predictor and the explorer ---
+    novelty: str = "forward"
+    """[P] The explorer's pay: 'forward' (the predictor's error), 'rnd' or 'icm'."""
+    novelty_features: str = "all"
+    """[P] 'all' features count in the error; 'unrotated' / 'unturned' leave out what a
+    turn changes (`features.NOVELTY_UNSCORED`)."""
+    predictor_hidden: tuple = (1024, 512, 256, 128)
+    """[P] Hidden layer sizes of the predictor."""
+    predict_delta: bool = True
+    """[F] The predictor forecasts s' - s; [P][R] s' (false)."""
+    predictor_lr: float = 1e-3
+    """[R] The predictor's Adam learning rate."""
+    epsilon_schedule: str = "paper"
+    """[P] 'paper': epsilon times epsilon_factor per rewarded step; [R] 'reference': minus
+    epsilon_decrement; [H] 'linear' over epsilon_anneal_updates."""
+    epsilon_start: float = 1.0
+    """[R][H] The explorer's share of the steps at the start."""
+    epsilon_floor: float = 0.1
+    """[R][H] Its share never falls below this."""
+    epsilon_factor: float = 0.999
+    """[P] 'a constant factor' per rewarded step (the paper gives no value)."""
+    epsilon_decrement: float = 1e-3
+    """[R] The reference code's step."""
+    epsilon_anneal_updates: int = 10_000
+    """[H] The linear schedule's length in updates."""
+    explorer_random: bool = True
+    """[R] The explorer plays a random action with probability max(floor, 1 - rate n)."""
+    explorer_random_rate: float = 3e-5
+    """[R] That probability's fall per explorer step."""
+    explorer_random_floor: float = 0.1
+    """[R] Its floor."""
+    intrinsic_fresh: bool = False
+    """[R] false: the intrinsic reward stored at collection; true: recomputed when sampled."""
     explorer_episodic: bool = True
-    # Not in the paper: the explorer is also paid w times the extrinsic reward, r_int + w r
-    # (and R_int + w R), so that a goal, which ends its stream of curiosity, can pay; 0: off
-    explorer_extrinsic: float = 0.0
-    # [P] who acts is drawn per step: the explorer with probability epsilon. "episode": not in
-    # the paper, drawn once per episode at its start, so each episode is one agent's whole
-    explorer_choice: str = "step"
-    # --- run length and evaluation ---
-    train_iters: int = 78_125  # [P] ~50,000 episodes of ~100 steps at 64 envs
-    chunk_iters: int = 2_000  # iterations per compiled chunk (host writes metrics between)
-    eval_episodes: int = 1000  # [P] 1000 test episodes
-    # [R] after every chunk, greedy episodes per seed that pick the exploiter kept as the
-    # best (the reference code: 200 every 500 episodes); 0: off, only the last is kept
+    """[P][R] Episode ends stop the intrinsic return; false: non-episodic (Burda et al. 2018)."""
+
+    # --- replay ---
+    replay_capacity: int = 500_000
+    """[H] Memories the ring holds; [R] 1e6."""
+    rmr_alpha: float = 1.0
+    """[P] RMR forgets an examined memory with probability exp(-rmr_alpha * return)."""
+
+    # --- schedule: each iteration every episode steps once, then the learners update ---
+    updates_per_iter: int = 64
+    """Update rounds (exploiter, explorer, predictor) per iteration."""
+    update_every: int = 1
+    """Iterations between update rounds (for ratios below 1 / n_envs)."""
+    warmup_iters: int = 1000
+    """[R] Iterations of acting before the first update."""
+    train_iters: int = 78_125
+    """[P] About 50,000 episodes of about 100 steps at 64 episodes in parallel."""
+    chunk_iters: int = 2_000
+    """Iterations per compiled chunk; metrics, checkpoint and selection after each."""
+    eval_episodes: int = 1000
+    """[P] Greedy test episodes per round."""
     select_episodes: int = 0
+    """[R] Greedy episodes per seed after each chunk that keep the best exploiter; 0: off."""
+
+    # --- extensions: not in the paper (RESULTS.md says what each was for) ---
+    scripted_explorer: bool = False
+    """Without curiosity: the explorer's steps play the scripted agent (`hfojax.scripted`)."""
+    twin_critics: bool = False
+    """Clipped double Q for both DDPGs (Fujimoto et al. 2018)."""
+    advantage_alpha: float = 0.0
+    """Advantage learning for the exploiter's critic (Bellemare et al. 2016); 0: off."""
+    return_bound: bool = False
+    """The exploiter's target at least a scoring memory's return (He et al. 2017)."""
+    positive_fraction: float = 0.0
+    """This share of the exploiter's batch from memories of episodes that scored (positive
+    Monte Carlo return, `replay.sample_positive`); 0: off."""
+    positive_tries: int = 1024
+    """Uniform draws tried for each such memory."""
+    predictor_updates: int = 1
+    """Predictor Adam steps per update round, the others on batches of their own."""
+    explorer_extrinsic: float = 0.0
+    """The explorer is also paid this times the extrinsic reward; 0: off."""
+    explorer_choice: str = "step"
+    """[P] 'step': who acts is drawn per step; 'episode': once per episode."""
+
+    def __post_init__(self):
+        _check(self)  # a bad field is an InputError naming it, however the Config is made
 
     def to_json(self) -> str:
         return json.dumps(dataclasses.asdict(self), indent=1, sort_keys=True)
@@ -171,10 +205,6 @@ AGENTS: dict[str, dict[str, Any]] = {
                        novelty_features="all"),
     "ddpg-shaped": dict(curiosity=False, rmr=False, reward_kind=REWARD_HAND_CRAFTED,
                         epsilon_schedule="linear"),
-    # Not in the paper: binary-reward DDPG whose explorer is the scripted agent, epsilon
-    # annealed per goal as CE's: can the exploiter learn from goals it is shown?
-    "ddpg-scripted": dict(curiosity=False, rmr=False, reward_kind=REWARD_BINARY,
-                          scripted_explorer=True, epsilon_schedule="paper"),
 }
 
 PRESETS: dict[str, dict[str, Any]] = {
@@ -381,7 +411,7 @@ def make_config(preset: str = "quick", agent: str = "ce-rmr", **overrides: Any) 
     for name in ("hidden", "predictor_hidden"):
         if isinstance(values.get(name), list):
             values[name] = tuple(values[name])
-    return _check(Config(**values))
+    return Config(**values)
 
 
 def for_agent(config: Config, agent: str) -> Config:

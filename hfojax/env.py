@@ -12,7 +12,7 @@ reached. A goal or an out of bounds is `terminated`; OUT_OF_TIME (the
 untouched limit or `frames_per_trial`) is `truncated`. The outcome uses HFO's
 status codes (`hfojax.referee`).
 
-Episode rules (`../shared/spec/HFO_DOMAIN.md`, "Episodes" and "One cycle" 4):
+Episode rules (`docs/HFO_DOMAIN.md`, "Episodes" and "One cycle", step 4):
 after each cycle the HFO referee checks GOAL, then OUT_OF_BOUNDS on the ball
 position of the previous check, then OUT_OF_TIME. Departure from HFO, stated
 as the spec asks: the server's extra cycle after an ending and HFO's three

@@ -1,6 +1,6 @@
 """HFO's 59 low-level features for one player with no teammates or opponents.
 
-Order and encoding from `../shared/spec/HFO_DOMAIN.md`, "Low-level features,
+Order and encoding from `docs/HFO_DOMAIN.md`, "Low-level features,
 1v0" (HFO's `LowLevelFeatureExtractor`, full state: every valid flag is +1).
 All values lie in [-1, 1].
 """

@@ -3,8 +3,8 @@
 With the binary reward every memory returns 0 until the first goal and RMR forgets
 each one it examines, as FIFO does, so CE and CE + RMR of the same keys are one
 computation up to a goal's memories' first examination. An RMR run with
-`keep_fifo_prefix` keeps its checkpoint of the last chunk before that (`Run`), and
-CE starts there (`Run.from_fifo_prefix`); these are the rules and the record.
+`keep_fifo_prefix` keeps its checkpoint of the last chunk before that (`TrainingRun`), and
+CE starts there (`TrainingRun.from_fifo_prefix`); these are the rules and the record.
 """
 
 from __future__ import annotations
@@ -20,7 +20,7 @@ import numpy as np
 from hfojax import replay
 from hfojax.config import Config
 from hfojax.params import REWARD_BINARY
-from hfojax.rundir import EXTENDABLE, FIFO_PREFIX, FIFO_PREFIX_BEST, FIFO_PREFIX_META
+from hfojax.run_files import EXTENDABLE, FIFO_PREFIX, FIFO_PREFIX_BEST, FIFO_PREFIX_META
 
 
 def fifo_prefix_limit(config: Config, first_goal) -> float:
@@ -76,7 +76,7 @@ def has_fifo_prefix(config: Config) -> bool:
 
 def fifo_prefix_pair(source: Config, config: Config) -> bool:
     """Whether a run of `config` can start at the FIFO prefix of a run of `source`
-    (`Run.from_fifo_prefix`): `source` has one, and `config` is it without RMR (and
+    (`TrainingRun.from_fifo_prefix`): `source` has one, and `config` is it without RMR (and
     perhaps longer or shorter: EXTENDABLE)."""
     changed = {f.name for f in dataclasses.fields(Config)
                if getattr(source, f.name) != getattr(config, f.name)}

@@ -1,8 +1,10 @@
 """Replay the golden trajectories recorded from the real soccer server.
 
-    python -m hfojax.golden FILE.jsonl [FILE.jsonl ...]
+    python -m hfojax.golden [FILE.jsonl[.gz] ...]
 
-Each episode is replayed open loop from `states[0]` with its recorded commands,
+The golden replay: recordings of the real soccer server (`hfojax/recordings`,
+its README says how they were made; the default files) are replayed against
+hfojax's physics. Each episode is replayed open loop from `states[0]` with its recorded commands,
 noise off, parameters from its file's header (`server_param`), and tackle
 outcomes from `tackle_events`, through the same `hfojax.physics.cycle` that the
 environment's `step` uses, but without HFO's episode rules (the recordings
@@ -15,7 +17,7 @@ the body angle and stamina are compared (and, for a goal, the positions: the
 ball is still in the goal), plus the decisions: a goal is detected at the same
 step, and for an out the ball leaves the pitch at the same step
 (`hfojax.referee.ball_out_of_pitch`). Exits non-zero when any error exceeds its
-tolerance or a decision differs. See `../shared/golden/README.md`.
+tolerance or a decision differs.
 
 rcssserver 19 (the recording server) splits a dash between two legs; when
 stamina limits a dash the legs get unequal power and the body turns by itself.
@@ -28,7 +30,9 @@ one) positions, velocities and the body angle are reported apart, in the
 from __future__ import annotations
 
 import argparse
+import gzip
 import json
+import os
 import re
 import sys
 from dataclasses import dataclass, field
@@ -41,6 +45,8 @@ from hfojax import physics, referee
 from hfojax.errors import InputError
 from hfojax.params import EnvParams, from_server_param
 
+RECORDINGS = tuple(os.path.join(os.path.dirname(__file__), "recordings", f)
+                   for f in ("hfo_public.jsonl.gz", "rcss19_public.jsonl.gz"))
 TOLERANCES = {"pos": 1e-3, "vel": 1e-3, "body": 0.05, "stamina": 1.0}
 _KINDS = {"dash": physics.DASH, "turn": physics.TURN, "kick": physics.KICK,
           "tackle": physics.TACKLE}
@@ -191,9 +197,9 @@ def replay_episode(episode: dict, params: EnvParams) -> dict:
 def load(path: str) -> tuple[dict, list[dict]]:
     """Read a golden file: (header, episodes). Raises GoldenFormatError."""
     try:
-        with open(path) as f:
+        with (gzip.open if path.endswith(".gz") else open)(path, "rt") as f:
             lines = [json.loads(line) for line in f if line.strip()]
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+    except (OSError, EOFError, UnicodeDecodeError, json.JSONDecodeError) as exc:
         raise GoldenFormatError(f"{path}: not a golden JSON Lines file ({exc})") from exc
     if not lines or not isinstance(lines[0], dict) or lines[0].get("type") != "header" \
             or "server_param" not in lines[0]:
@@ -249,8 +255,10 @@ def format_table(path: str, results: dict[str, CategoryResult]) -> str:
 
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(prog="python -m hfojax.golden", description=__doc__.split("\n\n")[0])
-    parser.add_argument("files", nargs="+", metavar="FILE.jsonl")
+    parser.add_argument("files", nargs="*", metavar="FILE.jsonl",
+                        help="golden files, .jsonl or .jsonl.gz (default: hfojax/recordings')")
     args = parser.parse_args(argv)
+    args.files = args.files or list(RECORDINGS)
     ok = True
     for path in args.files:
         try:

@@ -1,6 +1,6 @@
 """`EnvParams`: every physics constant and episode rule of the HFO 1v0 domain.
 
-Defaults are HFO's setup as the paper ran it (`../shared/spec/HFO_DOMAIN.md`,
+Defaults are HFO's setup as the paper ran it (`docs/HFO_DOMAIN.md`,
 "Constants" and "Episodes"): the soccer server HFO builds (rcssserver 15.2.2 as
 patched for HFO), default player type 0, noise on, the agent library's command
 rewrite on, binary reward of scale 5, ball start x in [0, 0.2] of the half

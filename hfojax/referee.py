@@ -1,6 +1,6 @@
 """The referee's decisions: goals, outs and HFO's time limits.
 
-Formulas from `../shared/spec/HFO_DOMAIN.md`, "One cycle", step 4 (the HFO
+Formulas from `docs/HFO_DOMAIN.md`, "One cycle", step 4 (the HFO
 referee), with the full-pitch out test of the ordinary server for the golden
 replay.
 """

@@ -293,7 +293,7 @@ def record_episode(env, policy, key, params: EnvParams, max_steps: int | None = 
     """Run one episode with `policy(key, obs) -> flat action` and stack its states.
 
     With `policy_params` (e.g. network weights), the policy is called as
-    `policy(policy_params, key, obs)`, `hfojax.rollout`'s convention.
+    `policy(policy_params, key, obs)`, `hfojax.policy_episodes`'s convention.
 
     One `jax.jit(lax.scan(env.step))` of `max_steps` steps (default
     `params.frames_per_trial + 1`, the longest possible episode), no vmap; the

@@ -22,7 +22,7 @@ the memories with a positive return only, from the state of either buffer. A bat
 ``capacity`` raises ``InputError`` (a ``ValueError``) at trace time.
 
 Return-based Memory Restoration (the paper, "Return-based Memory Restoration";
-``shared/spec/ALGORITHM.md``). One at a time: a new memory goes to the tail of
+``docs/ALGORITHM.md``). One at a time: a new memory goes to the tail of
 the queue; when the queue is full, the oldest memory is popped first and
 forgotten with probability ``f = exp(-alpha * return)``; if not forgotten it is
 put back at the tail and the next oldest is examined, until one is forgotten.

@@ -10,7 +10,7 @@ Two axes can be split across the devices of a one-dimensional mesh:
 
 Multi-host: call `jax.distributed.initialize()` (coordinator address, number of
 processes, process id; see the JAX documentation) at the start of each process
-before building the `Run`; `jax.devices()` then lists every host's devices and
+before building the `TrainingRun`; `jax.devices()` then lists every host's devices and
 the same mesh spans them all.
 """
 

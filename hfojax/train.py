@@ -52,7 +52,7 @@ from hfojax.config import Config
 from hfojax.env import EnvState, HFOEnv
 from hfojax.params import EnvParams, make_params
 from hfojax.referee import GOAL, IN_GAME, OUT_OF_BOUNDS, OUT_OF_TIME
-from hfojax.rollout import make_rollout, summary
+from hfojax.policy_episodes import make_episodes, summary
 
 
 @struct.dataclass
@@ -399,7 +399,7 @@ def make_train(config: Config):
 
 
 def greedy_policy(config: Config):
-    """`policy(params, key, obs) -> env action` of one observation (`hfojax.rollout`'s
+    """`policy(params, key, obs) -> env action` of one observation (`hfojax.policy_episodes`'s
     convention): the exploiter's greedy action, `params` from `Trainer.policy_params`."""
     env = HFOEnv(config.n_kinds)
     nets = make_nets(config, env.action_dim, env.observation_dim)
@@ -412,21 +412,21 @@ def greedy_policy(config: Config):
 
 
 @functools.lru_cache(maxsize=16)
-def evaluation_rollout(config: Config, episodes: int):
+def evaluation_episodes(config: Config, episodes: int):
     """`run(key, env_params, policy_params) -> counts` of `episodes` greedy episodes (rollout)."""
-    return make_rollout(HFOEnv(config.n_kinds), greedy_policy(config), episodes,
+    return make_episodes(HFOEnv(config.n_kinds), greedy_policy(config), episodes,
                         max_episode_steps=config.frames_per_trial + 1)
 
 
 @functools.lru_cache(maxsize=16)
-def seeds_rollout(config: Config, episodes: int, one_by_one: bool = False):
-    """`evaluation_rollout` over seeds: `run(keys [N], env_params, policy_params [N, ...])`.
+def seeds_episodes(config: Config, episodes: int, one_by_one: bool = False):
+    """`evaluation_episodes` over seeds: `run(keys [N], env_params, policy_params [N, ...])`.
 
     vmapped (selection, inside training's vmapped seeds), or `one_by_one` with
     `lax.map`: each seed then plays exactly as it would alone (`evaluate`), where
     the batched matmuls of vmap round differently and flip a rare greedy action.
     """
-    rollout = evaluation_rollout(config, episodes)
+    rollout = evaluation_episodes(config, episodes)
     if one_by_one:
         return jax.jit(lambda keys, env, actors: jax.lax.map(
             lambda ka: rollout(ka[0], env, ka[1]), (keys, actors)))
@@ -442,12 +442,12 @@ def _result(counts) -> dict:
 def evaluate(policy_params, config: Config, key, episodes: int) -> dict:
     """Greedy exploiter episodes in parallel: success rate, steps to goal, outcome shares.
     `policy_params`: `Trainer.policy_params` (P-DDPG: the actor's parameters)."""
-    return _result(evaluation_rollout(config, episodes)(key, env_params(config), policy_params))
+    return _result(evaluation_episodes(config, episodes)(key, env_params(config), policy_params))
 
 
 def evaluate_seeds(policy_params, config: Config, keys, episodes: int) -> list[dict]:
     """`evaluate` of N seeds' exploiters (leading axis N) in one program, seed s with
     keys[s]: the same numbers as `evaluate` of each seed alone."""
-    counts = seeds_rollout(config, episodes, one_by_one=True)(keys, env_params(config),
+    counts = seeds_episodes(config, episodes, one_by_one=True)(keys, env_params(config),
                                                                 policy_params)
     return [_result(jax.tree.map(lambda x: x[s], counts)) for s in range(keys.shape[0])]

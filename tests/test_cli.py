@@ -7,9 +7,9 @@ from pathlib import Path
 
 import pytest
 
-from hfojax import cli, rundir
-from hfojax.reproduce import read_metrics
-from hfojax.rundir import BEST, CHECKPOINT, METRICS
+from hfojax import cli, run_files
+from hfojax.report import read_metrics
+from hfojax.run_files import BEST, CHECKPOINT, METRICS
 from scripts import load_script
 from tiny_runs import TINY, metrics_without_wall_time, sets
 
@@ -44,16 +44,16 @@ def test_resume_continues_to_the_same_numbers(trained, tmp_path, capsys):
     config_path = os.path.join(trained, "config.json")
     with open(config_path) as f:
         meta = json.load(f)
-    assert meta["platform"] == rundir.platform()
+    assert meta["platform"] == run_files.platform()
     with open(config_path, "w") as f:
         json.dump({**meta, "platform": "cpu:cpu:64 cores"}, f)
     assert cli.main(["train", "--resume", trained, "--set", "train_iters=120"]) == 0
     out = capsys.readouterr().out
-    assert f"ran on cpu:cpu:64 cores up to iteration 80; on {rundir.platform()}" in out
+    assert f"ran on cpu:cpu:64 cores up to iteration 80; on {run_files.platform()}" in out
     with open(config_path) as f:
         meta = json.load(f)
     assert meta["platform"] == "cpu:cpu:64 cores" and meta["platform_changes"] == [
-        {"iteration": 80, "platform": rundir.platform()}]
+        {"iteration": 80, "platform": run_files.platform()}]
     assert episodes_done(out) == full_episodes > 0
     assert metrics_without_wall_time(full) == metrics_without_wall_time(trained)
     with open(os.path.join(trained, METRICS)) as f:  # wall_s sums the resumed run's time
@@ -107,8 +107,9 @@ def test_evaluate_and_render(trained, tmp_path, capsys):
 
 def test_mp_dqn_run_keeps_evaluates_and_renders_its_best(tmp_path, capsys):
     out = str(tmp_path / "mp")
-    assert cli.main(["train", "--agent", "ddpg-scripted", "--seeds", "1", "--out", out,
-                     *sets({**TINY, "learner": "mp-dqn"})]) == 0
+    assert cli.main(["train", "--agent", "ddpg", "--seeds", "1", "--out", out,  # scripted explorer
+                     *sets({**TINY, "learner": "mp-dqn", "scripted_explorer": True,
+                            "epsilon_schedule": "paper"})]) == 0
     assert cli.main(["evaluate", out, "--episodes", "4", "--model", "best"]) == 0
     assert len(json.loads(Path(out, "evaluation_best.json").read_text())["success_rate"]) == 1
     gif = str(tmp_path / "mp.gif")
@@ -191,69 +192,10 @@ def test_take_off_finds_the_selections_collapses():
     assert collapses(its, [0.5, 0.1, 0.2, 0.9, 0.95, 0.8]) == (1000, [])
 
 
-@pytest.mark.slow  # 4 tiny trainings (about 2 min on 2 cores); the resume test covers the mechanism
-def test_branch_continues_a_run_with_changed_learner_settings(trained, tmp_path):
-    # A branch without changes continues to the source's numbers: `trained`'s first
-    # 80 iterations equal 40 + a branch trained on to 80.
-    short = str(tmp_path / "short")
-    assert cli.main(["train", "--agent", "ce-rmr", "--seeds", "2", "--out", short,
-                     *sets({**TINY, "train_iters": 40})]) == 0
-    same = str(tmp_path / "same")
-    assert cli.main(["train", "--branch", short, "--out", same, "--set", "train_iters=80"]) == 0
-    assert metrics_without_wall_time(same) == metrics_without_wall_time(trained)[:1 + 2 * 2]
-    # With a change: the rows up to the branch point are the source's, the rest differ,
-    # and config.json records where the branch came from.
-    changed = str(tmp_path / "changed")
-    assert cli.main(["train", "--branch", short, "--out", changed, "--set", "train_iters=80",
-                     "--set", "advantage_alpha=0.5"]) == 0
-    rows = metrics_without_wall_time(changed)
-    assert rows[:3] == metrics_without_wall_time(short) and rows[3:] != \
-        metrics_without_wall_time(same)[3:]
-    meta = json.loads(Path(changed, "config.json").read_text())
-    assert meta["config"]["advantage_alpha"] == 0.5 and meta["seeds"] == 2
-    assert meta["branched_from"] == {"run": short, "iteration": 40, "changes": [
-        "advantage_alpha: 0.0 -> 0.5", "train_iters: 40 -> 80"], "platforms": [rundir.platform()]}
-    # a longer resume of the branch keeps that record
-    assert cli.main(["train", "--resume", changed, "--set", "train_iters=120"]) == 0
-    assert json.loads(Path(changed, "config.json").read_text())["branched_from"] == \
-        meta["branched_from"]
-
-
-@pytest.mark.parametrize("extra, needle", [
-    (["--set", "hidden=[32]"], "changes the training state's shapes"),
-    (["--set", "train_iters=40"], "cannot be shorter"),
-    (["--set", "train_iters=40", "--networks-from", "y"], "cannot be shorter"),  # before y
-    (["--resume", "x"], "exclude each other"),
-    # another agent is its own fields too (it once changed only the name), or another preset
-    (["--agent", "ddpg"], "curiosity: True -> False; rmr: True -> False"),
-    (["--preset", "paper"], "keeps its preset (quick)"),
-    (["--seeds", "3"], "takes the seeds of the run it starts from"),  # once ignored
-    (["--networks-from", "y", "--networks", "critic"], "networks critic: must be distinct"),
-    (["--networks-from", "y", "--networks", "exploiter.critic,exploiter.critic.opt"],
-     "none with a part of itself"),
-    (["--rekey", "-1"], "rekey = -1: must be an integer in [0, 4294967295]"),
-])
-def test_branch_refusals_are_one_line(trained, tmp_path, capsys, extra, needle):
-    out = str(tmp_path / "b")
-    assert cli.main(["train", "--branch", trained, "--out", out, *extra]) == 2
-    err = capsys.readouterr().err.strip()
-    assert needle in err and len(err.splitlines()) == 1
-    assert not os.path.exists(os.path.join(out, "config.json"))
-
-
-def test_branch_into_a_run_directory_is_refused(trained, capsys):
-    assert cli.main(["train", "--branch", trained, "--out", trained]) == 2
-    assert "already holds a run" in capsys.readouterr().err
-
-
 @pytest.mark.parametrize("argv, needle", [
     (["train", "--agent", "nope", "--out", "x"], "invalid choice"),
     (["evaluate", "/nonexistent/run"], "no run directory"),
     (["train", "--out", "x", "--set", "gamma=2"], "Config.gamma"),
-    (["train", "--out", "x", "--networks-from", "y"], "--networks-from goes with --branch"),
-    (["train", "--branch", "x", "--out", "y", "--networks", "explorer"],
-     "--networks goes with --networks-from"),
-    (["train", "--out", "x", "--rekey", "1"], "--rekey goes with --branch"),
     (["train", "--out", "x", "--set", "no_such_field=1"], "unknown config field"),
 ])
 def test_bad_input_is_one_line_and_non_zero(argv, needle, capsys):

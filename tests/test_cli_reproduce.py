@@ -7,10 +7,10 @@ from pathlib import Path
 
 import pytest
 
-from hfojax import cli, rundir
+from hfojax import cli, run_files
 from hfojax.config import make_config
-from hfojax.reproduce import StudyClock
-from hfojax.runner import Run, fmt_time, parse_time
+from hfojax.study import StudyClock
+from hfojax.training_run import TrainingRun, fmt_time
 from tiny_runs import TINY, metrics_without_wall_time, sets
 
 REPRODUCE_TINY = ["--rounds", "1", "--episodes", "10", *sets({**TINY, "train_iters": 40})]
@@ -35,8 +35,8 @@ def test_reproduce_one_round(reproduced):
             Path(out, "ce-rmr", "metrics.csv").read_text().splitlines()[1:]]
     assert table["agents"]["ce-rmr"]["train_wall_s"] == max(wall) > 0
     # where each agent trained: the CPU kind and JAX's version move the numbers
-    assert table["agents"]["ce-rmr"]["train_platforms"] == [rundir.platform()]
-    assert f"Trained on: {rundir.platform()} (" in Path(out, "table1.md").read_text()
+    assert table["agents"]["ce-rmr"]["train_platforms"] == [run_files.platform()]
+    assert f"Trained on: {run_files.platform()} (" in Path(out, "table1.md").read_text()
     # no goal, so CE + RMR's replay stayed FIFO's: CE started at its end (tests/test_fifo_prefix.py)
     assert [table["agents"][a]["fifo_prefix_iterations"] for a in ("ce", "ce-rmr")] == [40, 0]
     assert table["agents"]["ce"]["success_rate"] == table["agents"]["ce-rmr"]["success_rate"]
@@ -44,7 +44,7 @@ def test_reproduce_one_round(reproduced):
             in Path(out, "table1.md").read_text())
     # CE holds the prefix's state now: CE + RMR's copy is gone, its record stays
     assert sorted(n for n in os.listdir(Path(out, "ce-rmr")) if n.startswith("fifo_prefix")) == [
-        rundir.FIFO_PREFIX_META]
+        run_files.FIFO_PREFIX_META]
     for name in ("table1.md", "fig4_reward.png", "fig5_curiosity.png", "success_rate.png"):
         assert os.path.getsize(os.path.join(out, name)) > 0
 
@@ -119,20 +119,11 @@ def test_reproduce_refuses_bad_arguments_in_one_line_before_writing(argv, needle
     assert not captured.out and not out.exists()
 
 
-def test_the_setting_file_holds_config_fields():
-    """experiments/setting_unturned.json, the README's command for the setting that learns."""
-    values = json.loads(Path(__file__).parents[1].joinpath(
-        "experiments", "setting_unturned.json").read_text())
-    for agent in ("ddpg", "ce", "ce-rmr", "ddpg-shaped"):
-        config = make_config("quick", agent, **values)
-        assert config.learner == "mp-dqn" and config.train_iters == 60_000
-
-
 def test_reproduce_refuses_run_directories_another_process_trains(tmp_path, capsys):
     """A second `reproduce` into the same --out: each worker meets the first one's lock
     (held here) and says so in one line; the study stops with the worker's exit code."""
     out = tmp_path / "twice"
-    held = [Run(make_config("quick", a, **TINY), str(out / a), 1) for a in ("ddpg", "ce")]
+    held = [TrainingRun(make_config("quick", a, **TINY), str(out / a), 1) for a in ("ddpg", "ce")]
     for run in held:
         os.makedirs(run.run_dir)
     with held[0].exclusive(), held[1].exclusive():
@@ -146,39 +137,49 @@ def test_reproduce_refuses_run_directories_another_process_trains(tmp_path, caps
     assert not any(os.listdir(run.run_dir) for run in held)  # nothing written
 
 
-def line(agent, it, total, eta):
-    return f"[{agent}] it {it}/{total}  episodes 9  goal rate 0.000 (last chunk)  ETA {eta}"
+def record(agent, it, total, eta_s):
+    return {"agent": agent, "iteration": it, "total": total, "episodes": 9, "goal_rate": 0.0,
+            "epsilon": 1.0, "episodes_per_s": 1.0, "eta_s": eta_s}
 
 
 def test_study_clock_adds_the_waiting_agents_to_the_running_ones_eta():
     clock = StudyClock({"ce": 100, "ce-rmr": 100, "ddpg": 50, "ddpg-shaped": 50}, workers=2)
     clock.start("ce")
     clock.start("ce-rmr")
-    first = line("ce", 50, 100, "1h00m")
-    assert clock.annotate(first) == first  # ce-rmr has not reported yet
+    assert clock.eta(record("ce", 50, 100, 3600)) is None  # ce-rmr has not reported yet
     # 2 h for 100 units of cost to go: each waiting agent (50 units) takes 1 h after them
-    assert clock.annotate(line("ce-rmr", 50, 100, "1h00m")).endswith("(all training: ETA 2h00m)")
-    assert clock.annotate("[ce] resuming runs/ce at iteration 50") == \
-        "[ce] resuming runs/ce at iteration 50"
+    assert clock.eta(record("ce-rmr", 50, 100, 3600)) == 7200
+    assert clock.line(record("ce-rmr", 50, 100, 3600)).endswith("(all training: ETA 2h00m)")
     clock.finish("ce")
     clock.start("ddpg")
-    assert clock.annotate(line("ce-rmr", 60, 100, "1h00m")) == line("ce-rmr", 60, 100, "1h00m")
+    assert clock.eta(record("ce-rmr", 60, 100, 3600)) is None  # ddpg has not reported
     # ddpg-shaped follows ddpg (30 s) on its worker and ends before ce-rmr (1 h)
-    assert clock.annotate(line("ddpg", 10, 100, "0m30s")).endswith("(all training: ETA 1h00m)")
-    assert StudyClock({"ce": 1}, 1).annotate(line("ce", 0, 1, "1m00s")) == \
-        line("ce", 0, 1, "1m00s")  # one agent: its own ETA says it all
+    assert clock.eta(record("ddpg", 10, 100, 30)) == 3600
+    assert StudyClock({"ce": 1}, 1).eta(record("ce", 0, 1, 60)) is None  # one agent: its own
     # CE waits with 60 of its 100 units done in CE + RMR's FIFO prefix: 40 units, 48 min
     clock = StudyClock({"ce": 100, "ce-rmr": 100, "ddpg": 100}, workers=2,
                        head_start=lambda agent: 0.6 if agent == "ce" else 0.0)
     clock.start("ce-rmr")
     clock.start("ddpg")
-    assert clock.annotate(line("ddpg", 50, 100, "1h00m")) == line("ddpg", 50, 100, "1h00m")
+    assert clock.eta(record("ddpg", 50, 100, 3600)) is None
     # 100 units to go (50 + 50) in 2 h: ce's 40 take 48 min once a worker frees at 1 h
-    assert clock.annotate(line("ce-rmr", 50, 100, "1h00m")).endswith("(all training: ETA 1h48m)")
+    assert clock.eta(record("ce-rmr", 50, 100, 3600)) == pytest.approx(3600 + 48 * 60)
 
 
-def test_fmt_time_and_parse_time_round_trip():
-    for seconds in (0, 59, 61, 3599, 3600, 7325, 400000):
-        assert abs(parse_time(fmt_time(seconds)) - seconds) < 60
-    with pytest.raises(ValueError, match="not a time"):
-        parse_time("soon")
+def test_a_workers_records_are_json_and_its_other_lines_text():
+    import io
+    import queue
+
+    from hfojax.study import _pump
+
+    records = queue.Queue()
+    _pump(io.StringIO('{"progress": {"agent": "ce"}}\n{"line": "== DDPG + CE"}\nwarning: x\n'
+                      '{"other": 1}\n'), "ce", records)
+    got = [records.get() for _ in range(4)]
+    assert got == [("ce", {"progress": {"agent": "ce"}}), ("ce", {"line": "== DDPG + CE"}),
+                   ("ce", {"line": "warning: x"}), ("ce", {"line": '{"other": 1}'})]
+
+
+def test_fmt_time():
+    assert [fmt_time(s) for s in (0, 59, 61, 3599, 3600, 7325)] == [
+        "0m00s", "0m59s", "1m01s", "59m59s", "1h00m", "2h02m"]

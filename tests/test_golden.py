@@ -7,11 +7,9 @@ import pytest
 
 from hfojax import golden
 
-GOLDEN = os.path.join(os.path.dirname(__file__), "..", "..", "shared", "golden")
-FILES = [os.path.join(GOLDEN, f) for f in ("hfo_public.jsonl", "rcss19_public.jsonl")]
+FILES = golden.RECORDINGS  # shipped with the package (hfojax/recordings)
 
 
-@pytest.mark.skipif(not all(os.path.exists(f) for f in FILES), reason="shared/golden not present")
 @pytest.mark.parametrize("path", FILES, ids=os.path.basename)
 def test_golden_file_within_tolerance(path):
     results = golden.replay_file(path)
@@ -21,7 +19,7 @@ def test_golden_file_within_tolerance(path):
 
 
 def test_cli_exit_codes(tmp_path, capsys):
-    assert golden.main(FILES) == 0 if all(os.path.exists(f) for f in FILES) else True
+    assert golden.main([]) == 0  # the shipped recordings
     not_golden = tmp_path / "x.jsonl"
     not_golden.write_text(json.dumps({"type": "episode"}) + "\n")
     assert golden.main([str(not_golden)]) == 2

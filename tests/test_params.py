@@ -1,5 +1,6 @@
 """EnvParams: HFO defaults, construction from the golden headers, validation, batching."""
 
+import gzip
 import json
 import math
 from pathlib import Path
@@ -9,19 +10,15 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from hfojax import actions
+from hfojax import actions, golden
 from hfojax.env import HFOEnv
 from hfojax.params import (REWARD_BINARY, REWARD_HAND_CRAFTED, EnvParams, from_server_param,
                            make_params, validate)
 
-_HERE = Path(__file__).resolve().parent
-GOLDEN = next((d for d in (_HERE.parent.parent / "shared" / "golden", _HERE.parent / "shared" / "golden")
-               if (d / "hfo_public.jsonl").exists()), None)
-needs_golden = pytest.mark.skipif(GOLDEN is None, reason="shared/golden not present")
-
-
 def header(name):
-    with open(GOLDEN / name) as f:
+    """The header of a shipped recording (hfojax/recordings), by its file's stem."""
+    path = next(p for p in golden.RECORDINGS if Path(p).name.startswith(name.split(".")[0]))
+    with gzip.open(path, "rt") as f:
         return json.loads(f.readline())
 
 
@@ -69,7 +66,6 @@ def test_overrides_apply():
 
 # --- from_server_param ----------------------------------------------------
 
-@needs_golden
 @pytest.mark.parametrize("name,min_dash,step,back", [
     ("hfo_public.jsonl", -100.0, 45.0, 0.6),
     ("rcss19_public.jsonl", 0.0, 1.0, 0.7),
@@ -93,7 +89,6 @@ def test_from_server_param_golden_headers(name, min_dash, step, back):
         assert type(getattr(p, f)) is type(default), f
 
 
-@needs_golden
 def test_from_server_param_noise_follows_rand_and_overrides_win():
     sp = dict(header("hfo_public.jsonl")["server_param"])
     sp["ball_rand"] = 0.05
@@ -103,7 +98,6 @@ def test_from_server_param_noise_follows_rand_and_overrides_win():
     assert p.noise is True and p.agent_library is True
 
 
-@needs_golden
 def test_from_server_param_validates():
     sp = dict(header("hfo_public.jsonl")["server_param"])
     sp["ball_decay"] = 1.5
@@ -148,7 +142,6 @@ def test_unknown_field_raises_naming_it():
         make_params(ball_decy=0.9)
 
 
-@needs_golden
 def test_unknown_override_of_from_server_param_raises_naming_it():
     with pytest.raises(ValueError, match="not_a_field"):
         from_server_param(header("hfo_public.jsonl")["server_param"], not_a_field=1)

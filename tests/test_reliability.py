@@ -24,15 +24,16 @@ import numpy as np
 import pytest
 from flax import serialization
 
-from hfojax import cli, ddpg, golden, rundir
+from hfojax import cli, ddpg, golden, run_files
 from hfojax import train as train_lib
 from hfojax.config import make_config
 from hfojax.errors import InputError, RunError
-from hfojax.reproduce import read_metrics, reproduce
+from hfojax.report import read_metrics
+from hfojax.study import reproduce
 from hfojax.referee import GOAL
-from hfojax.rundir import (BEST, CHECKPOINT, CONFIG, METRIC_COLUMNS, METRICS, append_metrics,
+from hfojax.run_files import (BEST, CHECKPOINT, CONFIG, METRIC_COLUMNS, METRICS, append_metrics,
                            read_config)
-from hfojax.runner import LOSSES, Run, evaluate_run
+from hfojax.training_run import LOSSES, TrainingRun, evaluate_run
 from tiny_runs import TINY, sets
 
 LONG = {**TINY, "train_iters": 400, "chunk_iters": 40}
@@ -51,7 +52,7 @@ def read_rows(run_dir, drop=("wall_s",)):
 
 def checkpoint_iteration(run_dir) -> int:
     config, seeds, seed = read_config(run_dir)
-    return Run(config, run_dir, seeds, seed).load()[1]
+    return TrainingRun(config, run_dir, seeds, seed).load()[1]
 
 
 def wait_for(predicate, timeout, proc=None, what=""):
@@ -144,7 +145,7 @@ def test_sigkill_leaves_a_loadable_checkpoint(reference_run, tmp_path, capsys):
     # resume one chunk: the rows after the checkpoint are dropped, then the run goes on
     config, seeds, seed = read_config(out)
     logs = []
-    assert Run(config, out, seeds, seed).train(resume=True, max_chunks=1, log=logs.append) == 0
+    assert TrainingRun(config, out, seeds, seed).train(resume=True, max_chunks=1, log=logs.append) == 0
     now = checkpoint_iteration(out)
     assert now == kept + CHUNK
     rows = read_rows(out)
@@ -201,7 +202,7 @@ def _finite_tree(tree) -> bool:
 
 def _stopped_run(run_dir, config):
     logs = []
-    code = Run(config, run_dir, 1).train(log=logs.append)
+    code = TrainingRun(config, run_dir, 1).train(log=logs.append)
     errors = [line for line in logs if line.startswith("error:")]
     return code, logs, errors
 
@@ -229,10 +230,10 @@ def test_injected_nan_stops_with_3_and_keeps_the_last_good_checkpoint(tmp_path, 
     m = NON_FINITE.match(errors[0])
     assert m, errors[0]
     quantity, bad_it, seed, kept_it = m.group(1), int(m.group(2)), int(m.group(3)), int(m.group(4))
-    learn_start = Run(config, run_dir, 1).trainer.learn_start
+    learn_start = TrainingRun(config, run_dir, 1).trainer.learn_start
     assert (quantity, bad_it, seed, kept_it) == ("critic_loss", learn_start + bad_step + 1, 0,
                                                  80)
-    state, it, _ = Run(config, run_dir, 1).load()
+    state, it, _ = TrainingRun(config, run_dir, 1).load()
     assert it == kept_it < bad_it
     assert _finite_tree(state.exploiter)
     assert max(int(r["iteration"]) for r in read_rows(run_dir)) == kept_it
@@ -255,9 +256,9 @@ def test_real_divergence_is_caught(diverged_run):
     assert m, errors[0]
     quantity, bad_it, kept_it = m.group(1), int(m.group(2)), int(m.group(4))
     assert quantity in LOSSES
-    learn_start = Run(config, run_dir, 1).trainer.learn_start
+    learn_start = TrainingRun(config, run_dir, 1).trainer.learn_start
     assert bad_it >= learn_start
-    state, it, _ = Run(config, run_dir, 1).load()
+    state, it, _ = TrainingRun(config, run_dir, 1).load()
     assert it == kept_it and it <= bad_it  # the checkpoint holds no bad iteration
     assert _finite_tree(state.exploiter)
     rows = read_rows(run_dir)
@@ -304,9 +305,9 @@ def one_line_error(capsys, needle, silent=False):
 
 @pytest.fixture
 def no_training(monkeypatch):
-    """Run.train replaced by a recorder, so a CLI that wrongly accepts input trains nothing."""
+    """TrainingRun.train replaced by a recorder, so a CLI that wrongly accepts input trains nothing."""
     calls = []
-    monkeypatch.setattr(Run, "train", lambda self, **kw: calls.append(self.config) or 0)
+    monkeypatch.setattr(TrainingRun, "train", lambda self, **kw: calls.append(self.config) or 0)
     return calls
 
 
@@ -356,12 +357,12 @@ def test_bad_set_value_is_one_line(tmp_path, capsys, no_training):
 
 
 @pytest.mark.parametrize("call, needle", [
-    (lambda d: train_lib.evaluation_rollout(make_config("quick", "ce"), 0),
+    (lambda d: train_lib.evaluation_episodes(make_config("quick", "ce"), 0),
      "episodes = 0: must be an integer >= 1"),
     (lambda d: evaluate_run(d, -5), "episodes = -5: must be an integer >= 1"),
     (lambda d: evaluate_run(d, 10, seed=-1), "seed = -1: must be an integer >= 0"),
-    (lambda d: Run(make_config("quick", "ce"), d, 0), "seeds = 0: must be an integer >= 1"),
-    (lambda d: Run(make_config("quick", "ce"), d, 2, 1.5), "seed = 1.5: must be an integer >= 0"),
+    (lambda d: TrainingRun(make_config("quick", "ce"), d, 0), "seeds = 0: must be an integer >= 1"),
+    (lambda d: TrainingRun(make_config("quick", "ce"), d, 2, 1.5), "seed = 1.5: must be an integer >= 0"),
     (lambda d: reproduce("quick", d, rounds=0), "rounds = 0: must be an integer >= 1"),
     (lambda d: reproduce("quick", d, episodes=2.5), "episodes = 2.5: must be an integer >= 1"),
     (lambda d: reproduce("quick", d, jobs=True), "jobs = True: must be an integer >= 1"),
@@ -379,7 +380,7 @@ def test_a_bug_keeps_its_traceback(tmp_path, monkeypatch):
     library, which bad input cannot cause, reaches the user whole."""
     def bug(self, **kw):
         raise ValueError("a shape mismatch deep inside")
-    monkeypatch.setattr(Run, "train", bug)
+    monkeypatch.setattr(TrainingRun, "train", bug)
     with pytest.raises(ValueError, match="deep inside"):
         cli.main(["train", "--out", str(tmp_path / "out")])
 
@@ -428,16 +429,16 @@ def test_preset_and_agent_in_config_are_not_ignored(how, field, value, tmp_path,
 # --- model selection (the reference code's best model) -------------------------------
 
 def test_selection_keeps_the_better_actor_and_the_later_on_a_tie(tmp_path):
-    run = Run(tiny_config("ddpg", select_episodes=4), str(tmp_path), 2)
+    run = TrainingRun(tiny_config("ddpg", select_episodes=4), str(tmp_path), 2)
     state = run.fresh_state()
     goals = iter([[2, 1], [1, 1]])  # seed 0: 2/4 then 1/4; seed 1: 1/4 twice (a tie)
 
-    def fake_rollout(keys, params, actor_params):
+    def fake_episodes(keys, params, actor_params):
         outcomes = np.zeros((2, 5), np.int32)
         outcomes[:, GOAL] = next(goals)
         return {"outcomes": outcomes}
 
-    run._select_rollout = fake_rollout
+    run._select_episodes = fake_episodes
     first = state.exploiter.actor_params
     best, _ = run.select(state, 40, run.fresh_best(state))
     later = state.replace(exploiter=state.exploiter.replace(
@@ -456,13 +457,13 @@ def test_best_written_before_a_lost_checkpoint_resumes_to_the_same_best(tmp_path
     # replays that chunk and keeps the same best as an uninterrupted run.
     config, quiet = tiny_config("ddpg"), (lambda _: None)
     full, cut = str(tmp_path / "full"), str(tmp_path / "cut")
-    assert Run(config, full, 2).train(log=quiet) == 0
-    assert Run(config, cut, 2).train(log=quiet, max_chunks=1) == 0
+    assert TrainingRun(config, full, 2).train(log=quiet) == 0
+    assert TrainingRun(config, cut, 2).train(log=quiet, max_chunks=1) == 0
     first_checkpoint = Path(cut, CHECKPOINT).read_bytes()
-    assert Run(config, cut, 2).train(resume=True, log=quiet) == 0
+    assert TrainingRun(config, cut, 2).train(resume=True, log=quiet) == 0
     with open(os.path.join(cut, CHECKPOINT), "wb") as f:
         f.write(first_checkpoint)  # best.msgpack is now a chunk ahead of the checkpoint
-    assert Run(config, cut, 2).train(resume=True, log=quiet) == 0
+    assert TrainingRun(config, cut, 2).train(resume=True, log=quiet) == 0
     assert read_rows(cut) == read_rows(full)
     assert Path(cut, BEST).read_bytes() == Path(full, BEST).read_bytes()
 
@@ -471,7 +472,7 @@ def test_best_written_before_a_lost_checkpoint_resumes_to_the_same_best(tmp_path
 def saved_run(tmp_path_factory):
     """A run directory with a real checkpoint (of a fresh state: no training needed)."""
     run_dir = str(tmp_path_factory.mktemp("saved") / "run")
-    run = Run(tiny_config("ddpg"), run_dir, 1)
+    run = TrainingRun(tiny_config("ddpg"), run_dir, 1)
     run.write_config()
     append_metrics(os.path.join(run_dir, METRICS), [{**{k: 0 for k in METRIC_COLUMNS}, "iteration": 40}])
     run.save(run.fresh_state(), 40, np.full(1, -1, np.int64))
@@ -498,12 +499,12 @@ def test_saved_run_resumes_from_its_checkpoint(saved_run):
 
 def test_a_second_trainer_of_a_run_directory_is_refused(saved_run, capsys):
     before = snapshot(saved_run)
-    with Run.open(saved_run).exclusive():  # a first trainer holds it
+    with TrainingRun.open(saved_run).exclusive():  # a first trainer holds it
         with pytest.raises(RunError, match="is being trained by another process"):
-            Run.open(saved_run).train(resume=True)
+            TrainingRun.open(saved_run).train(resume=True)
         assert cli.main(["train", "--resume", saved_run]) == 2
         one_line_error(capsys, "is being trained by another process")
-    with Run.open(saved_run).exclusive():  # released when the first one ends
+    with TrainingRun.open(saved_run).exclusive():  # released when the first one ends
         pass
     assert snapshot(saved_run) == before
 
@@ -530,8 +531,8 @@ def test_a_checkpoint_from_before_explorer_acts_loads(saved_run, tmp_path):
     with open(path, "wb") as f:
         f.write(serialization.msgpack_serialize(raw))
     config, seeds, seed = read_config(run_dir)
-    old, it, _ = Run(config, run_dir, seeds, seed).load()
-    new, _, _ = Run(config, saved_run, seeds, seed).load()
+    old, it, _ = TrainingRun(config, run_dir, seeds, seed).load()
+    new, _, _ = TrainingRun(config, saved_run, seeds, seed).load()
     assert it == 40 and old.explorer_acts.shape == (1, config.n_envs)
     assert not np.any(old.explorer_acts)
     for a, b in zip(jax.tree.leaves(old.replace(explorer_acts=new.explorer_acts)),
@@ -617,7 +618,7 @@ def _torn(saved_run, tmp_path, tail):
     with open(os.path.join(run_dir, METRICS), "a") as f:
         f.write(tail)  # no newline: the rest of the row was never written
     config, seeds, seed = read_config(run_dir)
-    run = Run(config, run_dir, seeds, seed)
+    run = TrainingRun(config, run_dir, seeds, seed)
     run.truncate_metrics(run.load()[1])
     return read_rows(run_dir, drop=())
 
@@ -728,7 +729,7 @@ def test_fewer_seeds_share_the_first_keys_of_more(tmp_path):
     # `train --help`: seed i of N trains from split(PRNGKey(SEED), N)[i], so a 2-seed run
     # repeats the keys of reproduce's first 2 rounds, and --seed 1 is another key.
     config = make_config("quick", "ce", **TINY)
-    keys = {(n, s): np.asarray(Run(config, str(tmp_path), n, s).keys()) for n, s in
+    keys = {(n, s): np.asarray(TrainingRun(config, str(tmp_path), n, s).keys()) for n, s in
             ((5, 0), (2, 0), (2, 1))}
     np.testing.assert_array_equal(keys[2, 0], keys[5, 0][:2])
     assert not np.array_equal(keys[2, 1][0], keys[5, 0][1])
@@ -745,10 +746,10 @@ def test_fewer_seeds_share_the_first_keys_of_more(tmp_path):
 ])
 def test_a_run_records_the_cpu_kind_that_moves_its_numbers(cpuinfo, kind, tmp_path):
     # AVX2 and AVX-512 hosts compute other numbers from the same run (RESULTS.md): a run's
-    # config.json names the kind (rundir.platform); without x86's fields, the machine's name.
+    # config.json names the kind (run_files.platform); without x86's fields, the machine's name.
     path = tmp_path / "cpuinfo"
     if cpuinfo is not None:
         path.write_text(cpuinfo)
-    assert rundir.cpu_kind(str(path)) == (kind or platform.machine())
-    assert rundir.platform().endswith(f":{rundir.cpu_kind()}:{len(os.sched_getaffinity(0))} "
+    assert run_files.cpu_kind(str(path)) == (kind or platform.machine())
+    assert run_files.platform().endswith(f":{run_files.cpu_kind()}:{len(os.sched_getaffinity(0))} "
                                       f"cores:jax {jax.__version__}")

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from hfojax.config import make_config
-from hfojax.runner import Run
+from hfojax.training_run import TrainingRun
 
 TINY = dict(n_envs=8, hidden=(16,), predictor_hidden=(16,), batch_size=16,
             replay_capacity=2000, frames_per_trial=30, untouched_time=20, warmup_iters=40,
@@ -17,7 +17,7 @@ needs_devices = pytest.mark.skipif(jax.device_count() < 4, reason="needs 4 (fake
 
 def metrics_of(tmp_path, name, seeds, devices):
     cfg = make_config("quick", "ce-rmr", **TINY)
-    run = Run(cfg, str(tmp_path / name), seeds, seed=0, devices=devices)
+    run = TrainingRun(cfg, str(tmp_path / name), seeds, seed=0, devices=devices)
     state = run.fresh_state()
     state, metrics = run._chunk(state, jax.numpy.int32(0), cfg.train_iters)
     return state, jax.device_get(metrics)
@@ -43,4 +43,4 @@ def test_sharded_over_four_devices_equals_unsharded(tmp_path, seeds):
 def test_device_count_is_checked():
     cfg = make_config("quick", "ddpg", **TINY)
     with pytest.raises(ValueError, match="--devices"):
-        Run(cfg, "unused", 1, devices=10_000)
+        TrainingRun(cfg, "unused", 1, devices=10_000)

@@ -296,9 +296,10 @@ def test_scripted_explorer_plays_the_scripted_agent_and_scores():
     # Epsilon is 1 during warm-up: every step is the scripted agent's, stored as played.
     from hfojax import actions, scripted
 
-    cfg = make_config("quick", "ddpg-scripted", **{**TINY, "warmup_iters": 200,
-                                                   "train_iters": 200, "untouched_time": 100,
-                                                   "frames_per_trial": 150})
+    cfg = make_config("quick", "ddpg", **{**TINY, "scripted_explorer": True,
+                                          "epsilon_schedule": "paper", "warmup_iters": 200,
+                                          "train_iters": 200, "untouched_time": 100,
+                                          "frames_per_trial": 150})
     state, metrics = jax.jit(train_lib.make_train(cfg))(jax.random.PRNGKey(0))
     n = int(state.replay.size)
     assert n > 0

@@ -2,7 +2,7 @@
 
 A run directory holds
   config.json   the Config (and hfojax's version); a resume refuses another one,
-                except a new train_iters (to train longer); a branch (`Run.branch`)
+                except a new train_iters (to train longer); a branch (`TrainingRun.branch`)
                 also records the run and iteration it started from, and its changes;
                 `platform` is where it was started (`platform()`), and a resume
                 elsewhere is noted in the log and appended to `platform_changes`,
@@ -19,9 +19,9 @@ A run directory holds
                 checkpoint of the last chunk at which its replay was still FIFO's, hard-
                 linked, with fifo_prefix_best.msgpack and fifo_prefix.json (its iteration,
                 and `final` once no later chunk can be); a CE run starts there
-                (`Run.from_fifo_prefix`, `hfojax.fifo_prefix`), as the two are one
+                (`TrainingRun.from_fifo_prefix`, `hfojax.fifo_prefix`), as the two are one
                 computation up to it; `reproduce` then removes the two .msgpack.
-The training loop that writes them is `hfojax.runner`.
+The training loop that writes them is `hfojax.training_run`.
 """
 
 from __future__ import annotations
@@ -51,7 +51,7 @@ METRIC_COLUMNS = (
     "timeouts", "kicks", "mean_return", "mean_length", "epsilon", "critic_loss", "actor_loss", "q",
     "explorer_critic_loss", "predictor_loss", "intrinsic_mean", "replay_size",
     "replay_mean_return", "select_success", "first_goal_iteration", "wall_s")
-# The columns `runner._rows` writes as integers, which the readers parse with `int`.
+# The columns `training_run._rows` writes as integers, which the readers parse with `int`.
 INTEGER_COLUMNS = frozenset((
     "seed", "chunk", "iteration", "env_steps", "episodes", "goals", "outs", "timeouts",
     "kicks", "replay_size", "first_goal_iteration"))

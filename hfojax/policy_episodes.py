@@ -19,7 +19,7 @@ from hfojax.params import EnvParams
 Policy = Callable[[Any, jax.Array, jax.Array], jax.Array]  # (policy_params, key, obs [59]) -> flat action
 
 
-def make_rollout(env: HFOEnv, policy: Policy, episodes: int, max_envs: int = 8192,
+def make_episodes(env: HFOEnv, policy: Policy, episodes: int, max_envs: int = 8192,
                  max_episode_steps: int = 501):
     """`run(key, params, policy_params=None) -> counts` for exactly `episodes` episodes.
 

@@ -1,4 +1,4 @@
-"""Train N seeds in compiled chunks into a run directory (its files: `hfojax.rundir`).
+"""Train N seeds in compiled chunks into a run directory (its files: `hfojax.run_files`).
 
 A run stopped at any moment leaves the last complete checkpoint; on resume the
 metrics rows after it are dropped, so the run continues to the same numbers as
@@ -13,11 +13,9 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import fcntl
-import functools
 import json
 import math
 import os
-import re
 import signal
 import time
 from collections.abc import Callable
@@ -28,24 +26,23 @@ import numpy as np
 from flax import serialization
 
 from hfojax import __version__, replay, serialize, sharding
-from hfojax.config import NETWORKS, PARTS, SWAPPABLE, Config
+from hfojax.config import Config
 from hfojax.errors import RunError, require_int
 from hfojax.fifo_prefix import (fifo_prefix_limit, fifo_prefix_pair, has_fifo_prefix,
                                 read_fifo_prefix)
 from hfojax.referee import GOAL
-from hfojax.rundir import (BEST, CHECKPOINT, CONFIG, EVALUATION, EXTENDABLE, FIFO_PREFIX,
+from hfojax.run_files import (BEST, CHECKPOINT, CONFIG, EVALUATION, EXTENDABLE, FIFO_PREFIX,
                            FIFO_PREFIX_BEST, FIFO_PREFIX_META, FORMAT_VERSION, KEPT_META, METRICS,
                            append_metrics, atomic_write, config_diff, copy_file, link_file,
                            parse_meta, platform, platforms, read_config, read_meta,
                            read_metrics_rows, require_dir, require_no_run, run_platforms,
                            write_metrics)
-from hfojax.train import Trainer, evaluate_seeds, seeds_rollout, select_rows
+from hfojax.train import Trainer, evaluate_seeds, seeds_episodes, select_rows
 
 SELECT_STREAM = 0x5E1EC7  # folded into the base seed: selection keys apart from training's
-BEST_MODEL_PART = "exploiter.actor.params"  # config.SWAPPABLE's part the best model holds
 
 
-class Run:
+class TrainingRun:
     """Chunked training of `seeds` independent seeds of one config, in one vmapped program."""
 
     def __init__(self, config: Config, run_dir: str, seeds: int, seed: int = 0, devices=1,
@@ -62,11 +59,11 @@ class Run:
                               static_argnums=2, donate_argnums=0)
         self._replay_mean_return = jax.jit(jax.vmap(self.trainer.replay_mean_return))
         if config.select_episodes:
-            self._select_rollout = seeds_rollout(config, config.select_episodes)
+            self._select_episodes = seeds_episodes(config, config.select_episodes)
 
     @classmethod
-    def open(cls, run_dir: str) -> Run:
-        """The Run of an existing run directory, as its config.json describes it."""
+    def open(cls, run_dir: str) -> TrainingRun:
+        """The TrainingRun of an existing run directory, as its config.json describes it."""
         config, seeds, seed = read_config(run_dir)
         return cls(config, run_dir, seeds, seed)
 
@@ -128,75 +125,8 @@ class Run:
         return stored, meta
 
     @classmethod
-    def branch(cls, source_dir: str, config: Config, run_dir: str, devices=1,
-               networks_from: str | None = None, networks: tuple[str, ...] = NETWORKS,
-               rekey: int | None = None) -> Run:
-        """A new run directory `run_dir` that starts from `source_dir`'s last checkpoint
-        (its state, best model and metrics rows) with `config`, the source's config with
-        changes that keep the training state's shapes (a learner setting, not a network
-        size). Train it with `train(resume=True)`. Without changes the branch continues
-        to the numbers of the source run. A branch of an RMR run without RMR (`--agent
-        ce`) goes on with the FIFO rule over what RMR's buffer holds (`replay.as_fifo`), and
-        one of a FIFO run with RMR (`--agent ce-rmr`) with RMR's rule over what FIFO's
-        buffer holds (`replay.as_rmr`).
-        With `networks_from`, the learners, DDPG halves or their parts named in `networks`
-        (of `SWAPPABLE`), and the best model if the exploiter's actor's weights are one,
-        are that run's, at the same iteration; the replay, the episodes under way,
-        epsilon, the key and the rest of the learners stay the source's. With `rekey`, every
-        seed's training key is folded with it (`jax.random.fold_in`): the same state, other
-        draws from there on, to tell a difference from what chance alone makes."""
-        if rekey is not None:
-            rekey = require_int("rekey", rekey, 0, 2**32 - 1)  # fold_in's data is uint32
-        if isinstance(networks, str):
-            raise RunError(f"networks {networks!r}: a tuple of names, not a string")
-        if not networks or len(set(networks)) != len(networks) or \
-                not set(networks) <= set(SWAPPABLE) or \
-                any(_holds(n, m) for n in networks for m in networks if m != n):
-            raise RunError(f"networks {','.join(networks) or '(none)'}: must be distinct "
-                           f"names of {','.join(SWAPPABLE)}, none with a part of itself")
-        source = cls.open(source_dir)
-        run = cls(config, run_dir, source.seeds, source.seed, devices)
-        require_no_run(run_dir)
-        changes = config_diff(source.config, config)
-        carried = functools.partial(_replay_read_as, rmr=config.rmr)
-        if _layout(jax.eval_shape(carried, source.state_shapes())) != \
-                _layout(run.state_shapes()):
-            raise RunError(f"branch of {source_dir}: {'; '.join(changes)} changes the training "
-                           f"state's shapes; a branch may change only fields that keep them")
-        state, it, first_goal = source.load()  # validates it before anything is written
-        run._require_reaches(source_dir, it)  # before a donor's checkpoint is read
-        state, best_from = carried(state), source
-        if networks_from:
-            donor = cls.open(networks_from)
-            state = donor.swap_into(state, it, run, networks)
-            changes = changes + [f"{', '.join(networks)} from {networks_from}"]
-            best_from = donor if any(_holds(n, BEST_MODEL_PART) for n in networks) else source
-        if rekey is not None:
-            state = state.replace(key=jax.vmap(jax.random.fold_in, (0, None))(state.key, rekey))
-            changes = changes + [f"training key folded with {rekey}"]
-        run._branched(source_dir, state, it, first_goal, changes,
-                      os.path.join(best_from.run_dir, BEST)
-                      if best_from.config.select_episodes else None)
-        return run
-
-    def swap_into(self, state, iteration: int, run: Run, names: tuple[str, ...]):
-        """`run`'s training `state` with this run's learners, halves or parts `names`
-        (`_swapped`) at its last checkpoint; RunError unless that checkpoint is at
-        `iteration` and they have `run`'s seeds and shapes."""
-        shapes = run.state_shapes()
-        if _layout(jax.eval_shape(lambda s, d: _swapped(s, d, names), shapes,
-                                  self.state_shapes())) != _layout(shapes):
-            raise RunError(f"networks from {self.run_dir}: its seeds or networks differ in "
-                           f"shape from the branch's")
-        donor, it, _ = self.load()
-        if it != iteration:
-            raise RunError(f"networks from {self.run_dir}: it is at iteration {it}, the "
-                           f"branch at {iteration}")
-        return _swapped(state, donor, names)
-
-    @classmethod
     def from_fifo_prefix(cls, source_dir: str, config: Config, run_dir: str,
-                         devices=1) -> Run:
+                         devices=1) -> TrainingRun:
         """CE's run directory `run_dir`, started at the FIFO prefix that the CE + RMR run
         in `source_dir` kept (`keep_fifo_prefix`): its state (the RMR replay read as the
         FIFO one, `replay.as_fifo`), best model and metrics rows. `config` is the source's
@@ -213,24 +143,24 @@ class Run:
         run = cls(config, run_dir, source.seeds, source.seed, devices)
         require_no_run(run_dir)
         state, it, first_goal = source.load(FIFO_PREFIX)
-        run._require_reaches(source_dir, it)
-        run._branched(source_dir, _replay_read_as(state, rmr=False), it, first_goal,
-                      changes + ["the FIFO prefix of RMR"],
-                      os.path.join(source_dir, FIFO_PREFIX_BEST))
+        run.require_reaches(source_dir, it)
+        run.start_from(source_dir, replay_read_as(state, rmr=False), it, first_goal,
+                       changes + ["the FIFO prefix of RMR"],
+                       os.path.join(source_dir, FIFO_PREFIX_BEST))
         return run
 
-    def _require_reaches(self, source_dir: str, iteration: int) -> None:
-        """RunError where this branch's config ends before `iteration`, its source's."""
+    def require_reaches(self, source_dir: str, iteration: int) -> None:
+        """RunError where this run's config ends before `iteration`, its source's."""
         if self.config.train_iters < iteration:
             raise RunError(f"Config.train_iters = {self.config.train_iters}: {source_dir} is "
                            f"at iteration {iteration}, a branch of it cannot be shorter")
 
-    def _branched(self, source_dir: str, state, iteration: int, first_goal,
-                  changes: list[str], best: str | None) -> None:
-        """A branch's run directory: `state` as its checkpoint at `iteration`, the best
-        model file `best` where it exists and the config selects, the source's metrics rows
-        up to `iteration`, then its config.json with its origin (and where the source was
-        trained: `run_platforms`)."""
+    def start_from(self, source_dir: str, state, iteration: int, first_goal,
+                   changes: list[str], best: str | None) -> None:
+        """This run's directory as a branch of `source_dir`'s: `state` as its checkpoint at
+        `iteration`, the best model file `best` where it exists and the config selects, the
+        source's metrics rows up to `iteration`, then its config.json with its origin (and
+        where the source was trained: `run_platforms`); train it with `train(resume=True)`."""
         os.makedirs(self.run_dir, exist_ok=True)
         self.save(state, iteration, first_goal)
         if best and self.config.select_episodes and os.path.exists(best):
@@ -277,7 +207,7 @@ class Run:
         key = jax.random.fold_in(jax.random.fold_in(jax.random.PRNGKey(self.seed), SELECT_STREAM),
                                  iteration)
         current = self._policy_params(state)
-        counts = self._select_rollout(jax.random.split(key, self.seeds), self.trainer.params,
+        counts = self._select_episodes(jax.random.split(key, self.seeds), self.trainer.params,
                                       current)
         success = (np.asarray(counts["outcomes"])[:, GOAL] / self.config.select_episodes
                    ).astype(np.float32)
@@ -376,18 +306,23 @@ class Run:
             os.close(fd)  # releases the lock
 
     def train(self, resume: bool = False, log: Callable[[str], None] = print,
-              max_chunks: int | None = None) -> int:
+              max_chunks: int | None = None,
+              progress: Callable[[dict], None] | None = None) -> int:
         """Train to `config.train_iters`; returns a process exit code.
 
-        SIGINT / SIGTERM finish the current chunk, checkpoint and return 0.
-        A non-finite loss returns 3, keeping the last good checkpoint.
+        After each chunk `progress` gets its record (`progress_record`; by default
+        `log` gets its `progress_line`). SIGINT / SIGTERM finish the current chunk,
+        checkpoint and return 0. A non-finite loss returns 3, keeping the last good
+        checkpoint.
         """
         if not resume:
             os.makedirs(self.run_dir, exist_ok=True)
+        progress = progress or (lambda record: log(progress_line(record)))
         with self.exclusive():
-            return self._train(resume, log, max_chunks)
+            return self._train(resume, log, max_chunks, progress)
 
-    def _train(self, resume: bool, log: Callable[[str], None], max_chunks: int | None) -> int:
+    def _train(self, resume: bool, log: Callable[[str], None], max_chunks: int | None,
+               progress: Callable[[dict], None]) -> int:
         c = self.config
         if resume:
             stored, meta = self.check_resumable()
@@ -444,7 +379,8 @@ class Run:
                 self.save(state, it, first_goal)
                 if self.keep_fifo_prefix:
                     self._keep_fifo_prefix(it, first_goal)
-                log(_progress(c, rows, it, it0, time.perf_counter() - t0, total_episodes, done))
+                progress(progress_record(c, rows, it, it0, time.perf_counter() - t0,
+                                         total_episodes, done))
                 if max_chunks is not None and chunks >= max_chunks:
                     break
         finally:
@@ -479,39 +415,9 @@ def _zeros(shapes):
     return jax.tree.map(lambda s: np.zeros(s.shape, s.dtype), shapes)
 
 
-def _replay_read_as(state, rmr: bool):
+def replay_read_as(state, rmr: bool):
     """A training state with its replay read as the buffer `rmr` names (`replay.read_as`)."""
     return state.replace(replay=replay.read_as(state.replay, rmr))
-
-
-def _swapped(state, donor, names):
-    """Training `state` with `donor`'s learners `names` (config.SWAPPABLE): a whole one
-    ("exploiter"), a DDPG learner's half ("exploiter.critic": its weights, target and Adam
-    state, ddpg.AgentState) or one of those parts ("exploiter.critic.target")."""
-    for name in names:
-        learner, _, rest = name.partition(".")
-        half, _, part = rest.partition(".")
-        theirs = getattr(donor, learner)
-        if half:
-            mine = getattr(state, learner)
-            if mine is None or theirs is None:
-                raise RunError(f"networks {name}: the branch or the run it comes from has no "
-                               f"{learner}")
-            fields = [PARTS[p].format(half) for p in ((part,) if part else PARTS)]
-            theirs = mine.replace(**{f: getattr(theirs, f) for f in fields})
-        state = state.replace(**{learner: theirs})
-    return state
-
-
-def _holds(name: str, part: str) -> bool:
-    """Whether swapping `name` (config.SWAPPABLE) swaps `part`: itself, or a part of it."""
-    return part == name or part.startswith(name + ".")
-
-
-def _layout(shapes):
-    """A pytree of ShapeDtypeStructs as (structure, [(shape, dtype)]), comparable."""
-    leaves, treedef = jax.tree.flatten(shapes)
-    return treedef, [(leaf.shape, leaf.dtype) for leaf in leaves]
 
 
 def _same_shape(a, b):
@@ -569,19 +475,28 @@ def _rows(metrics, start: int, n: int, c: Config, first_goal, wall: float):
     return rows, first_goal
 
 
-def _progress(c: Config, rows, it: int, it0: int, wall: float, total_episodes: int,
-              done_before: int) -> str:
-    """Episodes done (since iteration 0, all seeds), goal rate of the last chunk, epsilon,
-    episodes per second and ETA (both from this process's `total_episodes` and `wall`);
+def progress_record(c: Config, rows, it: int, it0: int, wall: float, total_episodes: int,
+                    done_before: int) -> dict:
+    """After a chunk: the agent, the iteration of its total, the episodes done (since
+    iteration 0, all seeds), the last chunk's goal rate, epsilon, and episodes per second
+    and the ETA in seconds (both from this process's `total_episodes` and `wall`);
     `done_before`: the episodes of the metrics rows a resumed run started from."""
     episodes = sum(r["episodes"] for r in rows)
-    goals = sum(r["goals"] for r in rows)
     rate = (it - it0) / max(wall, 1e-9)
-    eta = (c.train_iters - it) / max(rate, 1e-9)
-    return (f"[{c.agent}] it {it}/{c.train_iters}  episodes {done_before + total_episodes}  "
-            f"goal rate {goals / max(episodes, 1):.3f} (last chunk)  "
-            f"epsilon {np.mean([r['epsilon'] for r in rows]):.3f}  "
-            f"{total_episodes / max(wall, 1e-9):.0f} episodes/s  ETA {fmt_time(eta)}")
+    return {"agent": c.agent, "iteration": it, "total": c.train_iters,
+            "episodes": done_before + total_episodes,
+            "goal_rate": sum(r["goals"] for r in rows) / max(episodes, 1),
+            "epsilon": float(np.mean([r["epsilon"] for r in rows])),
+            "episodes_per_s": total_episodes / max(wall, 1e-9),
+            "eta_s": (c.train_iters - it) / max(rate, 1e-9)}
+
+
+def progress_line(record: dict) -> str:
+    """A progress record as the line the training prints."""
+    r = record
+    return (f"[{r['agent']}] it {r['iteration']}/{r['total']}  episodes {r['episodes']}  "
+            f"goal rate {r['goal_rate']:.3f} (last chunk)  epsilon {r['epsilon']:.3f}  "
+            f"{r['episodes_per_s']:.0f} episodes/s  ETA {fmt_time(r['eta_s'])}")
 
 
 def fmt_time(seconds: float) -> str:
@@ -591,22 +506,13 @@ def fmt_time(seconds: float) -> str:
         f"{seconds // 60}m{seconds % 60:02d}s"
 
 
-def parse_time(text: str) -> float:
-    """Seconds of a `fmt_time` string."""
-    m = re.fullmatch(r"(\d+)h(\d+)m|(\d+)m(\d+)s", text)
-    if m is None:
-        raise ValueError(f"not a time of fmt_time: {text!r}")
-    h, hm, m_, s = (int(g) if g else 0 for g in m.groups())
-    return 3600.0 * h + 60.0 * (hm + m_) + s
-
-
 def evaluate_run(run_dir: str, episodes: int, seed: int = 1234, model: str = "last") -> dict:
-    """Greedy test episodes of every seed's exploiter (`Run.exploiters`), all seeds in one
+    """Greedy test episodes of every seed's exploiter (`TrainingRun.exploiters`), all seeds in one
     program; writes evaluation.json or evaluation_best.json. Both models play the same
     test episodes' keys (seed s: PRNGKey(seed + s)), unlike the selection's."""
-    # checked before the checkpoint is read (make_rollout checks episodes again, later)
+    # checked before the checkpoint is read (make_episodes checks episodes again, later)
     episodes, seed = require_int("episodes", episodes, 1), require_int("seed", seed, 0)
-    run = Run.open(run_dir)
+    run = TrainingRun.open(run_dir)
     actors, it, extra = run.exploiters(model)
     keys = jnp.stack([jax.random.PRNGKey(seed + s) for s in range(run.seeds)])
     per_seed = evaluate_seeds(actors, run.config, keys, episodes)
