@@ -218,21 +218,21 @@ PRESETS: dict[str, dict[str, Any]] = {
         train_iters=5_000_000, chunk_iters=50_000, select_episodes=200, predict_delta=False),
     # 2 cores in an hour: the mechanism, plain DDPG never scoring where CE's explorer does.
     # The prototype's learner [F] (128 episodes in parallel, 4 updates of batch 128 per
-    # iteration), 128-128 networks, the curiosity error over what a turn does not change;
-    # the selection of the reference code (200 greedy episodes after every chunk).
+    # iteration) at 128-128, with the exploiter that learns from the explorer's goals (a Q
+    # per kind, advantage learning, the paper's s' target, the explorer paid for goals, a
+    # quarter of each exploiter batch from goal episodes), the curiosity error over what a
+    # turn does not change, and the reference code's selection after every chunk.
     "quick": dict(
         n_envs=128, normalized_actions=True, hidden=(128, 128), predictor_hidden=(128, 128),
         init_std=0.0, lr_actor=1e-4, lr_critic=1e-3, tau=5e-3, batch_size=128,
         replay_capacity=500_000, updates_per_iter=4, warmup_iters=600, epsilon_schedule="paper",
         epsilon_factor=0.995, explorer_random_rate=1e-4, novelty_features="unturned",
-        train_iters=20_000, chunk_iters=1_000, eval_episodes=1000, select_episodes=200),
+        learner="mp-dqn", advantage_alpha=0.9, explorer_extrinsic=10.0, predict_delta=False,
+        positive_fraction=0.25, train_iters=15_000, chunk_iters=1_000, eval_episodes=1000,
+        select_episodes=200),
 }
-# 2 cores in an afternoon: the paper's result, `quick` with the exploiter that learns from
-# the explorer's goals (a Q per kind, advantage learning, the s' target, the explorer paid
-# for goals, a quarter of each batch from goal episodes), twice as long.
-PRESETS["long"] = {**PRESETS["quick"], **dict(
-    learner="mp-dqn", advantage_alpha=0.9, explorer_extrinsic=10.0, predict_delta=False,
-    positive_fraction=0.25, train_iters=40_000)}
+# 2 cores in an afternoon: the paper's result, the same learner as `quick` trained longer.
+PRESETS["long"] = {**PRESETS["quick"], "train_iters": 40_000}
 
 # Why each preset's field departs from the paper (`departures`), with the section of
 # RESULTS.md that measured it.
@@ -255,9 +255,6 @@ DEPARTURE_REASONS = {
                         "the explorer most (RESULTS.md, \"Why Curious Exploration does not "
                         "take off on all features\"); the paper's: --set novelty_features=all",
     "train_iters": "sized to the preset's time on 2 cores (RESULTS.md, \"The studies\")",
-    "predict_delta": "the prototype's target s' - s ([F]), with which all 5 `quick` explorers "
-                     "scored within 20,000 iterations on the unturned features; the paper's s' "
-                     "in `long`",
     "chunk_iters": "metrics, checkpoints and the selection every 1,000 iterations",
     "select_episodes": "the reference code's selection of the best exploiter",
     "learner": "a Q per kind (MP-DQN): the explorer takes off sooner (RESULTS.md, \"What the "

@@ -74,7 +74,7 @@ def test_presets_train_a_few_iterations(preset, tmp_path):
                      *sets({**TINY, "train_iters": 40, "hidden": [16]})]) == 0
     config = json.loads(Path(out, "config.json").read_text())["config"]
     assert config["preset"] == preset and config["novelty_features"] == "unturned"
-    assert config["learner"] == ("mp-dqn" if preset == "long" else "p-ddpg")
+    assert config["learner"] == "mp-dqn" and config["positive_fraction"] == 0.25
 
 
 def test_reproduce_in_worker_processes_gives_the_same_numbers(reproduced, tmp_path, capsys):
