@@ -100,8 +100,14 @@ def test_critic_moves_toward_monte_carlo_returns():
     assert after < 0.5 * before, (before, after)
 
 
+# The quick preset's learner with the paper's P-DDPG and none of the extensions: the tests
+# that recompute an update by hand, or pass an actor's parameters as the policy.
+PLAIN = {**TINY, "learner": "p-ddpg", "advantage_alpha": 0.0, "explorer_extrinsic": 0.0,
+         "positive_fraction": 0.0}
+
+
 def test_evaluate_reports_rates():
-    cfg = make_config("quick", "ddpg", **TINY)
+    cfg = make_config("quick", "ddpg", **PLAIN)
     state = train_lib.Trainer(cfg).init(jax.random.PRNGKey(0))
     result = train_lib.evaluate(state.exploiter.actor_params, cfg, jax.random.PRNGKey(1), 20)
     assert result["episodes"] == 20
@@ -113,7 +119,7 @@ def test_evaluate_seeds_equals_one_seed_at_a_time():
     """Seeds play one after another (lax.map). Played vmapped, the quick study's
     hand-crafted rounds tested 0.922 0.534 0.879 0.794 0.790 where each alone
     gives 0.921 0.534 0.875 0.796 0.793; this tiny config agrees either way."""
-    cfg = make_config("quick", "ddpg", **TINY)
+    cfg = make_config("quick", "ddpg", **PLAIN)
     trainer = train_lib.Trainer(cfg)
     actors = [trainer.init(jax.random.PRNGKey(s)).exploiter.actor_params for s in (0, 1)]
     keys = jnp.stack([jax.random.PRNGKey(7), jax.random.PRNGKey(8)])
@@ -211,7 +217,7 @@ def test_non_episodic_explorer_bootstraps_through_episode_ends():
     """explorer_episodic=False: the explorer's update sees no terminal and no
     Monte Carlo term (beta 0: any stored return gives the same update); the
     exploiter's is unchanged."""
-    cfg = make_config("quick", "ce", **{**TINY, "explorer_episodic": False, "batch_size": 256})
+    cfg = make_config("quick", "ce", **{**PLAIN, "explorer_episodic": False, "batch_size": 256})
     trainer, state, batch, (exploiter, explorer) = _one_update_round(cfg)
     assert float(batch["terminal"].sum()) > 0
     hyper = dataclasses.replace(trainer.hyper, beta=0.0)
@@ -241,7 +247,7 @@ def test_advantage_learning_is_the_exploiters_and_the_explorer_is_paid_extrinsic
     """advantage_alpha and return_bound reach the exploiter's update only;
     explorer_extrinsic = w pays the explorer r_int + w r, with the Monte Carlo return
     R_int + w R."""
-    cfg = make_config("quick", "ce", **{**TINY, "reward_kind": REWARD_HAND_CRAFTED,
+    cfg = make_config("quick", "ce", **{**PLAIN, "reward_kind": REWARD_HAND_CRAFTED,
                                         "advantage_alpha": 0.5, "explorer_extrinsic": 3.0,
                                         "return_bound": True})
     trainer, state, batch, (exploiter, explorer) = _one_update_round(cfg)
