@@ -56,7 +56,7 @@ def overrides_from(args, base=None) -> dict:
         try:
             with open(args.config) as f:
                 file_values = json.load(f)
-        except (OSError, json.JSONDecodeError) as exc:
+        except (OSError, ValueError) as exc:  # not JSON, or not UTF-8
             raise CliError(f"--config {args.config}: {exc}") from None
         if not isinstance(file_values, dict):
             raise CliError(f"--config {args.config}: expected a JSON object of config fields")
@@ -102,6 +102,7 @@ def cmd_train(args) -> int:
         raise CliError(f"{args.out} already holds a run; use --resume {args.out} or another --out")
     seeds, seed = args.seeds or 1, args.seed or 0
     run = TrainingRun(config, args.out, seeds, seed, args.devices)  # checks --devices
+    run.require_memory()
     print(f"training {seeds} seed(s) of {config.agent} ({config.preset}) into {args.out}")
     return run.train()
 
@@ -132,7 +133,7 @@ def cmd_reproduce(args) -> int:
     jobs = args.jobs or _default_jobs(len(args.agents))
     reproduce(args.preset, args.out, rounds=args.rounds, episodes=args.episodes,
               agents=args.agents, overrides=overrides_from(args), devices=args.devices,
-              jobs=jobs)
+              jobs=jobs, extend=args.extend)
     return 0
 
 
@@ -231,6 +232,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--jobs", type=_positive, default=None,
                    help="agents trained at a time, each in its own process pinned to its "
                         "share of the CPU cores (default: one per core on a CPU, else 1)")
+    p.add_argument("--extend", metavar="DIR", default=None,
+                   help="go on from the runs of a finished shorter study of the same learner "
+                        "(--preset long --extend runs/quick trains only the iterations "
+                        "after quick's)")
     p.set_defaults(func=cmd_reproduce)
 
     p = sub.add_parser("render", help="a GIF of a trained exploiter playing")
@@ -244,16 +249,22 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv=None) -> int:
-    from hfojax.errors import REFUSALS
+    """The command; `argv` None: this process is it (sys.argv), and a Ctrl-C ends it at once."""
+    from hfojax.errors import REFUSALS, device_errors
 
     args = build_parser().parse_args(argv)
     try:
-        return args.func(args)
+        with device_errors("the sizes in the run's config.json, --episodes"):
+            return args.func(args)
     except (CliError, *REFUSALS) as exc:
         print(f"hfojax {args.command}: error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:  # outside training's own handler: evaluate, or a second Ctrl-C
         print(f"hfojax {args.command}: interrupted", file=sys.stderr)
+        if argv is None:  # a compiled program still running would hold a normal exit
+            sys.stdout.flush()
+            sys.stderr.flush()
+            os._exit(130)
         return 130
 
 

@@ -297,6 +297,8 @@ def _is_int(v: Any) -> bool:
 
 
 def _check(cfg: Config) -> Config:
+    from hfojax.errors import INT32_MAX
+
     def fail(name, allowed):
         raise InputError(f"Config.{name} = {getattr(cfg, name)!r}: {allowed}")
 
@@ -317,17 +319,30 @@ def _check(cfg: Config) -> Config:
         fail("reward_kind", "must be 0 (binary) or 1 (hand-crafted)")
     if cfg.activation not in ("leaky_relu", "relu", "tanh"):
         fail("activation", "must be leaky_relu, relu or tanh")
-    positive_int = ("n_envs", "batch_size", "replay_capacity", "update_every", "train_iters",
-                    "chunk_iters", "eval_episodes", "frames_per_trial", "untouched_time",
-                    "epsilon_anneal_updates", "predictor_updates", "positive_tries")
-    for name in positive_int:
+    # Each integer field's range, which the compiled program's counters and indices hold
+    # (int32; a metrics row's episode lengths are int16, a replay ring's indices reach 3x its
+    # capacity, and an evaluation sums its goal episodes' lengths in an int32).
+    ranges = {"frames_per_trial": (1, 2**15 - 1), "replay_capacity": (1, INT32_MAX // 3)}
+    ranges.update({name: (1, INT32_MAX) for name in (
+        "n_envs", "batch_size", "update_every", "train_iters", "chunk_iters", "untouched_time",
+        "epsilon_anneal_updates", "predictor_updates", "positive_tries")})
+    ranges.update({name: (0, INT32_MAX) for name in ("updates_per_iter", "warmup_iters")})
+    for name, (low, high) in ranges.items():
         v = getattr(cfg, name)
-        if not _is_int(v) or v < 1:
-            fail(name, "must be an integer >= 1")
-    for name in ("updates_per_iter", "warmup_iters", "select_episodes"):
-        v = getattr(cfg, name)
-        if not _is_int(v) or v < 0:
-            fail(name, "must be an integer >= 0")
+        if not _is_int(v) or not low <= v <= high:
+            fail(name, f"must be an integer in [{low}, {high}]")
+    for name, low in (("eval_episodes", 1), ("select_episodes", 0)):
+        v, high = getattr(cfg, name), INT32_MAX // cfg.staging_window
+        if not _is_int(v) or not low <= v <= high:
+            fail(name, f"must be an integer in [{low}, {high}] (frames_per_trial "
+                       f"{cfg.frames_per_trial}: their goal steps are summed in an int32)")
+    counted = ((cfg.curiosity and cfg.explorer_random, "n_envs", "the explorer's steps"),
+               (cfg.epsilon_schedule == "linear", "updates_per_iter", "the updates"))
+    for read, per_iteration, what in counted:
+        step = getattr(cfg, per_iteration)
+        if read and step * cfg.train_iters > INT32_MAX:
+            fail("train_iters", f"must be <= {INT32_MAX // step} with {per_iteration} = {step} "
+                                f"({what} are counted in an int32)")
     unit = ("adam_b1", "adam_b2", "gamma", "beta", "epsilon_start", "epsilon_floor",
             "explorer_random_floor")
     for name in unit:
@@ -365,8 +380,9 @@ def _check(cfg: Config) -> Config:
         fail("dash_power_min", "must be in [-100, 0]")
     for name in ("hidden", "predictor_hidden"):
         v = getattr(cfg, name)
-        if not isinstance(v, tuple) or not v or not all(_is_int(h) and h >= 1 for h in v):
-            fail(name, "must be a non-empty tuple of positive integers")
+        if not isinstance(v, tuple) or not v or not all(_is_int(h) and 1 <= h <= INT32_MAX
+                                                        for h in v):
+            fail(name, f"must be a non-empty tuple of positive integers (each <= {INT32_MAX})")
     if cfg.scripted_explorer and (cfg.curiosity or cfg.n_kinds != 3):
         fail("scripted_explorer", "needs curiosity = false (the explorer is the scripted "
                                   "agent) and n_kinds = 3 (its actions)")

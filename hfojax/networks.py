@@ -169,9 +169,9 @@ class Predictor(SquaredError, nn.Module):
     Returns ``[B, state_dim + 1]``: the predicted next state, then the
     predicted reward, always in the space of the target ``concat(s', r)``.
     With ``predict_delta`` the network's first ``state_dim`` outputs are
-    s' - s and ``s`` is added back before returning (the prototype's target). The features listed in ``unscored`` (not in the
-    paper) count nothing: their error is zero, so they neither train the
-    network nor pay the explorer.
+    s' - s and ``s`` is added back before returning (the prototype's target).
+    The features listed in ``unscored`` (not in the paper) count nothing: their
+    error is zero, so they neither train the network nor pay the explorer.
     """
 
     state_dim: int

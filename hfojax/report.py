@@ -83,6 +83,11 @@ def table_markdown(summary: dict) -> str:
                         for p in r["train_platforms"]})
     lines += ["", f"Trained on: {'; '.join(platforms)} (the CPU kind and JAX's version move "
               "the numbers: run_files.platform)."]
+    if summary.get("extends"):
+        went_on = ", ".join(f"{LABELS[a]} {i:,}" for a, i in summary["extends"]["iterations"].items())
+        lines += ["", f"Each agent went on from its run in {summary['extends']['study']} (at "
+                  f"iteration {went_on}), the same numbers as training from iteration 0; its "
+                  "training time includes that study's."]
     for r in summary["agents"].values():
         if r.get("fifo_prefix_iterations"):
             lines += ["", f"{r['label']} started at iteration {r['fifo_prefix_iterations']} "

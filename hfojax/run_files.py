@@ -9,11 +9,17 @@ A run directory holds
   metrics.csv   one row per chunk per seed, written after each chunk (wall_s: the
                 training's seconds since iteration 0, summed over resumes),
   checkpoint.msgpack   the whole training state of every seed (replay included),
-                flax serialisation, written atomically (temp file, fsync, rename)
-                after the metrics of the same chunk,
+                flax serialisation, written after the metrics of the same chunk
+                (`CheckedFiles`: a temp file, fsync, read back and verified, rename),
+  checkpoint.previous.msgpack  the checkpoint before it, kept until the next one is
+                verified on disk: a damaged latest falls back to it,
   best.msgpack  with `select_episodes` > 0: each seed's best exploiter actor so far,
-                its selection success and iteration, written (atomically) after
-                every chunk's selection episodes, before that chunk's checkpoint,
+                its selection success and iteration, written (as the checkpoint, with
+                best.previous.msgpack) after every chunk's selection episodes, before
+                that chunk's checkpoint,
+  checksums.json       each of those files' SHA-256 and size, and the run it was written
+                for (config, seeds, base seed), which every reader checks; a run
+                directory written before it loads unverified (noted once),
   evaluation.json      written by `evaluate` (evaluation_best.json: `--model best`),
   fifo_prefix.msgpack  with `keep_fifo_prefix` (an RMR run with the binary reward): the
                 checkpoint of the last chunk at which its replay was still FIFO's, hard-
@@ -26,20 +32,28 @@ The training loop that writes them is `hfojax.training_run`.
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import dataclasses
+import hashlib
 import io
 import json
+import math
 import os
 import platform as pyplatform
+import re
+from collections.abc import Callable
 
 import jax
+import numpy as np
 
 from hfojax.config import Config, from_dict
 from hfojax.errors import RunError
 
-CONFIG, METRICS, CHECKPOINT, BEST = (
-    "config.json", "metrics.csv", "checkpoint.msgpack", "best.msgpack")
+CONFIG, METRICS, CHECKPOINT, BEST, CHECKSUMS = (
+    "config.json", "metrics.csv", "checkpoint.msgpack", "best.msgpack", "checksums.json")
+# The file that keeps the last good version while a new one is written and verified.
+PREVIOUS = {CHECKPOINT: "checkpoint.previous.msgpack", BEST: "best.previous.msgpack"}
 EVALUATION = {"last": "evaluation.json", "best": "evaluation_best.json"}
 FIFO_PREFIX, FIFO_PREFIX_BEST, FIFO_PREFIX_META = (
     "fifo_prefix.msgpack", "fifo_prefix_best.msgpack", "fifo_prefix.json")
@@ -55,6 +69,12 @@ METRIC_COLUMNS = (
 INTEGER_COLUMNS = frozenset((
     "seed", "chunk", "iteration", "env_steps", "episodes", "goals", "outs", "timeouts",
     "kicks", "replay_size", "first_goal_iteration"))
+# Columns added after the first runs: an earlier metrics.csv lacks them (and, rewritten on
+# resume, leaves them blank in its rows).
+LATER_COLUMNS = frozenset(("select_success", "first_goal_iteration"))
+# The columns a value may be blank in: a metric the run does not have (`training_run._rows`).
+BLANK_COLUMNS = LATER_COLUMNS | frozenset((
+    "critic_loss", "actor_loss", "q", "explorer_critic_loss", "predictor_loss"))
 
 
 def platform() -> str:
@@ -91,16 +111,52 @@ def cpu_kind(cpuinfo: str = "/proc/cpuinfo") -> str:
             f"model {fields.get('model', '?')} {vector}")
 
 
-def atomic_write(path: str, data) -> None:
-    """Write a file so a reader sees the old or the new content, never a part.
-    `data`: bytes, or an iterable of buffers written in order."""
-    tmp = f"{path}.tmp{os.getpid()}"
-    with open(tmp, "wb") as f:
+def temp_name(path: str) -> str:
+    """The temp file this process writes `path` through (`remove_stale_temps` knows its form)."""
+    return f"{path}.tmp{os.getpid()}"
+
+
+def _write_synced(path: str, data, digest=None) -> int:
+    """`data` (bytes, or an iterable of buffers in order) into `path`, synced; its size.
+    `digest`: a hashlib object that is fed the same bytes."""
+    size = 0
+    with open(path, "wb") as f:
         for part in [data] if isinstance(data, bytes) else data:
-            f.write(part)
+            size += f.write(part)
+            if digest is not None:
+                digest.update(part)
         f.flush()
         os.fsync(f.fileno())
-    os.replace(tmp, path)
+    return size
+
+
+def remove_file(path: str) -> None:
+    with contextlib.suppress(FileNotFoundError):
+        os.remove(path)
+
+
+def atomic_write(path: str, data) -> None:
+    """Write a file so a reader sees the old or the new content, never a part, and no temp
+    file is left (a failure removes it). `data`: bytes, or an iterable of buffers in order."""
+    tmp = temp_name(path)
+    try:
+        _write_synced(tmp, data)
+        os.replace(tmp, path)
+    except BaseException:
+        remove_file(tmp)
+        raise
+
+
+def read_text(path: str) -> str:
+    """A text file hfojax wrote (UTF-8); RunError naming the line of a byte that is not UTF-8."""
+    with open(path, "rb") as f:
+        data = f.read()
+    try:
+        return data.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        line = data.count(b"\n", 0, exc.start) + 1
+        raise RunError(f"{path}, line {line}: byte {data[exc.start]:#04x} is not UTF-8 text "
+                       f"(hfojax writes this file as UTF-8)") from None
 
 
 def read_config(run_dir: str) -> tuple[Config, int, int]:
@@ -132,8 +188,7 @@ def read_meta(run_dir: str) -> dict:
     path = os.path.join(run_dir, CONFIG)
     require_dir(run_dir)
     try:
-        with open(path) as f:
-            meta = json.load(f)
+        meta = json.loads(read_text(path))
     except FileNotFoundError:
         raise RunError(f"{run_dir!r} is not a run directory (no {CONFIG})") from None
     except json.JSONDecodeError as exc:
@@ -154,8 +209,9 @@ def parse_meta(run_dir: str, meta: dict) -> tuple[Config, int, int]:
 
 
 # A resumed run may be given more iterations: nothing but the loop's bound reads
-# train_iters, so the longer run equals an uninterrupted one of that length.
-EXTENDABLE = frozenset({"train_iters"})
+# train_iters, so the longer run equals an uninterrupted one of that length. The preset's
+# name is a label: a `quick` run goes on as a `long` one (the same learner, longer).
+EXTENDABLE = frozenset({"train_iters", "preset"})
 
 
 def config_diff(a: Config, b: Config, ignore=frozenset()) -> list[str]:
@@ -188,40 +244,103 @@ def copy_file(source: str, target: str) -> None:
 def link_file(source: str, target: str) -> None:
     """`target` becomes a hard link of `source` (atomically: a temp link, then rename); the
     checkpoint is replaced by rename, so the link keeps this chunk's file."""
-    tmp = f"{target}.tmp"
-    if os.path.exists(tmp):
-        os.remove(tmp)
-    os.link(source, tmp)
-    os.replace(tmp, target)
+    tmp = temp_name(target)
+    remove_file(tmp)
+    try:
+        os.link(source, tmp)
+        os.replace(tmp, target)
+    except BaseException:
+        remove_file(tmp)
+        raise
+
+
+# What `temp_name` makes of a run directory's file: the name, ".tmp" and the writer's pid
+# (none: an earlier hfojax's link).
+_TEMP = re.compile(r"(.+)\.tmp(\d*)")
+
+
+def run_file_names() -> frozenset:
+    """The names of the files hfojax writes in a run directory."""
+    return frozenset((CONFIG, METRICS, CHECKPOINT, BEST, CHECKSUMS, *PREVIOUS.values(),
+                      *EVALUATION.values(), FIFO_PREFIX, FIFO_PREFIX_BEST, FIFO_PREFIX_META))
+
+
+def remove_stale_temps(run_dir: str) -> list[str]:
+    """Remove the temp files of run files whose writer is gone (killed inside a write, as a
+    kill -9 does); returns their names. A live writer's stay."""
+    names = run_file_names()
+    stale = [name for name in sorted(os.listdir(run_dir))
+             if (m := _TEMP.fullmatch(name)) and m.group(1) in names
+             and not _alive(int(m.group(2) or 0))]
+    for name in stale:
+        remove_file(os.path.join(run_dir, name))
+    return stale
+
+
+def _alive(pid: int) -> bool:
+    """Whether process `pid` runs (0: none)."""
+    if pid <= 0:
+        return False
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # another user's
+        return True
+    return True
 
 
 def read_metrics_rows(path: str) -> list[dict]:
-    """The rows of a metrics.csv written whole: a torn one (a kill inside an append) is
-    dropped; a value that is not a number elsewhere is a RunError naming its line."""
-    with open(path, newline="") as f:
-        rows = list(csv.DictReader(f))
-    whole = [(line, r) for line, r in enumerate(rows, 2) if _complete(r)]
-    for line, row in whole:
-        for column in METRIC_COLUMNS:
-            value = row.get(column)
-            if value in (None, ""):
-                continue  # a metric this run does not have
-            integer = column in INTEGER_COLUMNS
-            try:
-                (int if integer else float)(value)
-            except ValueError:
-                raise RunError(f"{path}, line {line}: {column} = {value!r} is not "
-                               f"{'an integer' if integer else 'a number'}") from None
-    return [r for _, r in whole]
+    """The rows of metrics.csv, every column's value (blank where the column is not in the
+    file); the last row dropped where it is torn (no line end: a kill inside an append, which
+    always ends after the last checkpoint). Anything else the reader does not understand is
+    a RunError naming the line and what was expected; the file is left as it is."""
+    lines = read_text(path).split("\n")
+    lines = [line.removesuffix("\r") for line in lines[:-1]]  # the last is "" or torn
+    reader = csv.reader(lines)
+    header = next(reader, None)
+    if header is None:
+        return []
+    _check_header(path, header)
+    rows = []
+    for fields in reader:
+        if not fields:
+            continue  # a blank line
+        if len(fields) != len(header):
+            raise RunError(f"{path}, line {reader.line_num}: {len(fields)} values where its "
+                           f"header has {len(header)} columns")
+        row = dict(zip(header, fields))
+        for column, value in row.items():
+            _check_value(path, reader.line_num, column, value)
+        rows.append({column: row.get(column, "") for column in METRIC_COLUMNS})
+    return rows
 
 
-def _complete(row: dict) -> bool:
-    """A metrics row written whole (a kill can tear the last one)."""
+def _check_header(path: str, header: list[str]) -> None:
+    """RunError unless `header` is metrics.csv's (an earlier one may lack LATER_COLUMNS)."""
+    unknown = [c for c in header if c not in METRIC_COLUMNS]
+    missing = [c for c in METRIC_COLUMNS if c not in header and c not in LATER_COLUMNS]
+    repeated = sorted({c for c in header if header.count(c) > 1})
+    problems = [f"{what} {', '.join(map(repr, names))}" for what, names in
+                (("unknown column(s)", unknown), ("no", missing), ("repeated", repeated)) if names]
+    if problems:
+        raise RunError(f"{path}, line 1: not metrics.csv's header ({'; '.join(problems)}); "
+                       f"expected {','.join(METRIC_COLUMNS)}")
+
+
+def _check_value(path: str, line: int, column: str, value: str) -> None:
+    """RunError unless `value` is what `training_run._rows` writes in `column`."""
+    if value == "" and column in BLANK_COLUMNS:
+        return
+    integer = column in INTEGER_COLUMNS
     try:
-        return all(row.get(k) not in (None, "") for k in ("seed", "iteration", "wall_s")) and \
-            int(row["iteration"]) >= 0 and float(row["wall_s"]) >= 0
+        number = (int if integer else float)(value)
     except ValueError:
-        return False
+        number = None
+    if number is None or not math.isfinite(number):
+        expected = "an integer" if integer else "a number" if number is None else \
+            "a finite number"
+        raise RunError(f"{path}, line {line}: {column} = {value!r} is not {expected}")
 
 
 def write_metrics(path: str, rows: list[dict]) -> None:
@@ -243,3 +362,159 @@ def append_metrics(path: str, rows: list[dict]) -> None:
         writer.writerows(rows)
         f.flush()
         os.fsync(f.fileno())
+
+
+# --- checked files: a checkpoint's SHA-256, and the one kept before it -----------------------
+
+READ_BLOCK = 1 << 24  # 16 MiB at a time: a checksum is streamed, never a second copy
+
+
+def holds(path: str, parts: list) -> bool:
+    """Whether the file holds `parts` (bytes-like, in order) and nothing more, read back from
+    the disk (it is synced: its cached pages are dropped first) in blocks."""
+    with open(path, "rb") as f:
+        if hasattr(os, "posix_fadvise"):
+            os.posix_fadvise(f.fileno(), 0, 0, os.POSIX_FADV_DONTNEED)
+        for part in parts:
+            want = np.frombuffer(part, np.uint8)
+            for start in range(0, want.size, READ_BLOCK):
+                got = np.frombuffer(f.read(min(READ_BLOCK, want.size - start)), np.uint8)
+                if not np.array_equal(got, want[start:start + READ_BLOCK]):
+                    return False
+        return f.read(1) == b""
+
+
+def write_verified(path: str, data) -> dict:
+    """`data` (bytes, or buffers in order) into the file `path`, synced, then read back from
+    the disk and compared: {"sha256", "bytes"} of what was written; RunError if the disk gives
+    back other bytes."""
+    parts = [data] if isinstance(data, bytes) else list(data)  # views: no copy
+    digest = hashlib.sha256()
+    size = _write_synced(path, parts, digest)
+    if not holds(path, parts):
+        raise RunError(f"{path}: the disk gave back other bytes than were written (a failing "
+                       f"disk, or one that is full?); the last good version is kept")
+    return {"sha256": digest.hexdigest(), "bytes": size}
+
+
+def _read_digested(path: str) -> tuple[bytes, str]:
+    with open(path, "rb") as f:
+        data = f.read()
+    return data, hashlib.sha256(data).hexdigest()
+
+
+class CheckedFiles:
+    """A run directory's checkpoint files, each version's SHA-256 and size recorded in
+    checksums.json with what the writer adds (the iteration, the run it was written for).
+
+    A version is written beside the last good one, read back from the disk, recorded,
+    and only then replaces it; the last good one becomes the previous file (`PREVIOUS`), so
+    a damaged latest falls back to it. checksums.json records every version that may be on
+    disk at that moment (three at most), and readers check the SHA-256 ("good" means
+    verified), so a write stopped at any step leaves the two last good ones readable.
+    This object remembers which file holds each name's last good version, as this process
+    read or wrote it; a name's older version that it does not know to be good is not kept.
+    """
+
+    def __init__(self, run_dir: str):
+        self.run_dir = run_dir
+        self.good: dict[str, tuple[str, dict]] = {}  # name -> (file, its version's record)
+        self.noted = False  # whether the run's files were said to carry no checksum
+
+    def path(self, name: str) -> str:
+        return os.path.join(self.run_dir, name)
+
+    def exists(self, name: str) -> bool:
+        """Whether a version of `name` is on disk (the file or its previous)."""
+        return any(n and os.path.exists(self.path(n)) for n in (name, PREVIOUS.get(name)))
+
+    def records(self, name: str) -> list[dict] | None:
+        """checksums.json's records of the versions of `name` that may be on disk; None
+        where it has none (a file of an earlier hfojax)."""
+        return self._checksums().get(name) or None
+
+    def _checksums(self) -> dict:
+        path = self.path(CHECKSUMS)
+        if not os.path.exists(path):
+            return {}
+        try:
+            files = json.loads(read_text(path))["files"]
+            good = isinstance(files, dict) and all(
+                isinstance(v, list) and all(isinstance(r, dict) and isinstance(
+                    r.get("sha256"), str) for r in v) for v in files.values())
+        except (json.JSONDecodeError, KeyError, TypeError):
+            good = False
+        if not good:
+            raise RunError(f"{path} is not hfojax's record of checksums (expected "
+                           f'{{"files": {{name: [{{"sha256": ..., "bytes": ...}}, ...]}}}}); '
+                           f"remove it to read the run's files unverified")
+        return files
+
+    def _record(self, name: str, records: list[dict]) -> None:
+        files = {**self._checksums(), name: records}
+        atomic_write(self.path(CHECKSUMS), json.dumps({"files": files}, indent=1).encode())
+
+    def write(self, name: str, data, record: dict) -> None:
+        """Write `data` (buffers) as `name`'s new version, with `record` in checksums.json."""
+        path = self.path(name)
+        tmp = temp_name(path)
+        try:
+            new = {**write_verified(tmp, data), **record}
+            held = self.good.get(name)
+            # the versions that may be on disk until the rename: the new one, the last good
+            # one and the one in the previous file (the last good one's too, once linked)
+            known = ([held[1]] if held else []) + (self.records(name) or [])
+            kept = [r for i, r in enumerate(known) if r["sha256"] not in
+                    {k["sha256"] for k in known[:i]}]
+            self._record(name, [new] + kept[:2])
+            if held and held[0] == name and name in PREVIOUS:
+                link_file(path, self.path(PREVIOUS[name]))
+            os.replace(tmp, path)
+        except BaseException:
+            remove_file(tmp)
+            raise
+        self.good[name] = (name, new)
+
+    def link(self, source: str, target: str) -> None:
+        """`target` becomes a hard link of `source` (`link_file`), recorded as its version."""
+        held = self.good.get(source)
+        new = [held[1]] if held and held[0] == source else []
+        self._record(target, new + (self.records(target) or [])[:1] if new else [])
+        link_file(self.path(source), self.path(target))
+
+    def read(self, name: str, log: Callable[[str], None]) -> tuple[bytes, dict, bool]:
+        """The bytes of `name`'s last good version, its record and whether it was verified:
+        the file where its SHA-256 is recorded, else the previous one (saying so); without a
+        record (an earlier hfojax's file) the file itself, unverified (`note_unverified`).
+        RunError where no good version is left."""
+        records = self.records(name)
+        if records is None:
+            data, sha = _read_digested(self.path(name))
+            self.good[name] = (name, {"sha256": sha, "bytes": len(data)})
+            return data, self.good[name][1], False
+        for candidate in (name, PREVIOUS.get(name)):
+            if candidate and os.path.exists(self.path(candidate)):
+                data, sha = _read_digested(self.path(candidate))
+                record = next((r for r in records if r["sha256"] == sha), None)
+                if record is not None:
+                    if candidate != name:
+                        log(f"note: {self._damaged(name)}; using the previous version, "
+                            f"{self.path(candidate)} (iteration {record.get('iteration')})")
+                    self.good[name] = (candidate, record)
+                    return data, record, True
+                del data
+        raise RunError(f"{self._damaged(name)}, and no verified earlier version is left")
+
+    def _damaged(self, name: str) -> str:
+        path = self.path(name)
+        if not os.path.exists(path):
+            return f"{path} is missing"
+        return (f"{path} is corrupt or truncated (its SHA-256 is not the one recorded when it "
+                f"was written)")
+
+    def note_unverified(self, log: Callable[[str], None]) -> None:
+        """Say, once, that the run's files carry no checksum (an earlier hfojax's)."""
+        if not self.noted:
+            log(f"note: {self.run_dir} was written by an earlier hfojax: its checkpoints carry "
+                f"no checksum and are read unverified (the next ones will carry one)")
+            self.noted = True

@@ -32,7 +32,9 @@ from hfojax.errors import REFUSALS, RunError, require_int
 from hfojax.fifo_prefix import (fifo_prefix_pair, fifo_prefix_reach, read_fifo_prefix,
                                 remove_fifo_prefix)
 from hfojax.report import LABELS, PAPER_TABLE1, read_metrics, tested, write_report
-from hfojax.run_files import CHECKPOINT, FIFO_PREFIX, branched_at, holds_run, run_platforms
+from hfojax.run_files import (CHECKPOINT, EVALUATION, EXTENDABLE, FIFO_PREFIX, METRICS,
+                              branched_at, config_diff, copy_file, holds_run, read_config,
+                              read_metrics_rows, run_file_names, run_platforms)
 from hfojax.sharding import select_devices
 from hfojax.training_run import TrainingRun, evaluate_run, fmt_time, progress_line
 
@@ -243,17 +245,54 @@ def _check_finished(metrics: dict[int, list[dict]], agent: str, train_iters: int
                        f"run the same command again to resume")
 
 
+def extend_runs(source: str, out: str, configs: dict, rounds: int, log=print) -> dict[str, int]:
+    """Each agent's run in the study `source`, of the same learner with fewer iterations
+    (`quick` for `long`: configs that differ in EXTENDABLE alone), as the start of its run
+    in `out`, which then trains only the rest: the same numbers as training it from
+    iteration 0 (`TrainingRun.check_resumable`). Checkpoint files are hard-linked (a new
+    one replaces them by rename), the others copied, its test results left. An agent
+    whose run in `out` exists is left as it is. The iteration each agent goes on from."""
+    start = {}
+    for agent, config in configs.items():
+        src, dst = os.path.join(source, agent), os.path.join(out, agent)
+        if holds_run(dst):
+            continue
+        if not os.path.exists(os.path.join(src, CHECKPOINT)):
+            raise RunError(f"--extend {source}: {src} holds no trained run of {agent}")
+        stored, seeds, _ = read_config(src)
+        diff = config_diff(stored, config, ignore=EXTENDABLE)
+        if seeds != rounds:
+            diff.append(f"rounds: {seeds} -> {rounds}")
+        if diff or stored.train_iters > config.train_iters:
+            raise RunError(f"--extend {source}: {src} is not a shorter run of this study's "
+                           f"{agent} ({'; '.join(diff) or 'train_iters: ' + str(stored.train_iters)})")
+        os.makedirs(dst)
+        for name in sorted(run_file_names() - set(EVALUATION.values())):
+            if not os.path.exists(os.path.join(src, name)):
+                continue
+            if name.endswith(".msgpack"):
+                os.link(os.path.join(src, name), os.path.join(dst, name))
+            else:
+                copy_file(os.path.join(src, name), os.path.join(dst, name))
+        rows = read_metrics_rows(os.path.join(dst, METRICS))
+        start[agent] = max((int(r["iteration"]) for r in rows), default=0)
+        log(f"[{agent}] goes on from iteration {start[agent]} of {src}")
+    return start
+
+
 def reproduce(preset: str, out: str, rounds: int = 5, episodes: int = 1000,
               agents=("ddpg", "ce", "ce-rmr", "ddpg-shaped"), overrides=None,
-              log=print, devices=1, jobs: int = 1) -> dict:
+              log=print, devices=1, jobs: int = 1, extend: str | None = None) -> dict:
     """Train every agent (`jobs` > 1: that many at a time, in worker processes),
-    then test each round and write Table 1 and the figures."""
+    then test each round and write Table 1 and the figures. `extend`: a finished
+    shorter study of the same learner that each agent's run goes on from (`extend_runs`)."""
     for name, value in (("rounds", rounds), ("episodes", episodes), ("jobs", jobs)):
         require_int(name, value, 1)  # before anything is written
     overrides = require_overrides(overrides or {})
     select_devices(devices)  # here, not in each worker
     configs = {a: make_config(preset, a, **overrides) for a in agents}
     os.makedirs(out, exist_ok=True)
+    extended = extend_runs(extend, out, configs, rounds, log) if extend else {}
     tasks = [dict(preset=preset, agent=a, overrides=overrides, run_dir=os.path.join(out, a),
                   rounds=rounds, devices=devices) for a in agents]
     by_agent = {t["agent"]: t for t in tasks}
@@ -315,6 +354,7 @@ def reproduce(preset: str, out: str, rounds: int = 5, episodes: int = 1000,
     wall = time.perf_counter() - start
     summary = {"preset": preset, "rounds": rounds, "test_episodes": episodes,
                "wall_s": round(wall, 1), "agents": results,
+               "extends": {"study": extend, "iterations": extended} if extend else None,
                "departures": {a: [list(d) for d in departures(c)] for a, c in configs.items()}}
     write_report(out, summary, agents)
     log(f"wrote {out}/table1.md, table1.json and figures in {wall / 60:.1f} min")

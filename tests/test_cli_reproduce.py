@@ -93,6 +93,34 @@ def test_reproduce_in_worker_processes_gives_the_same_numbers(reproduced, tmp_pa
     assert jobs_table["ce"]["success_rate"] == table["ce"]["success_rate"]
 
 
+def test_the_long_study_goes_on_from_the_quick_ones_runs_to_the_same_numbers(reproduced,
+                                                                            tmp_path, capsys):
+    """--preset long --extend: each agent's quick run (40 iterations here) goes on to long's
+    length (80), the same metrics as long trained from iteration 0; quick's files unchanged."""
+    longer = ["--preset", "long", "--jobs", "1", "--agents", "ce", "ce-rmr", "--rounds", "1",
+              "--episodes", "10", *sets({**TINY, "train_iters": 80})]
+    before = {a: metrics_without_wall_time(os.path.join(reproduced, a)) for a in ("ce", "ce-rmr")}
+    extended, fresh = str(tmp_path / "extended"), str(tmp_path / "fresh")
+    assert cli.main(["reproduce", "--out", extended, "--extend", reproduced, *longer]) == 0
+    assert "[ce-rmr] goes on from iteration 40 of " in capsys.readouterr().out
+    assert cli.main(["reproduce", "--out", fresh, *longer]) == 0
+    for agent in ("ce", "ce-rmr"):
+        assert (metrics_without_wall_time(os.path.join(extended, agent))
+                == metrics_without_wall_time(os.path.join(fresh, agent)))
+        assert metrics_without_wall_time(os.path.join(reproduced, agent)) == before[agent]
+    table = json.loads(Path(extended, "table1.json").read_text())
+    assert table["extends"] == {"study": reproduced, "iterations": {"ce": 40, "ce-rmr": 40}}
+    fresh_table = json.loads(Path(fresh, "table1.json").read_text())
+    assert table["agents"]["ce"]["success_rate"] == fresh_table["agents"]["ce"]["success_rate"]
+    assert "went on from its run in " in Path(extended, "table1.md").read_text()
+    # a study of another learner is refused in one line, before anything is trained
+    assert cli.main(["reproduce", "--out", str(tmp_path / "other"), "--extend", reproduced,
+                     *longer, "--set", "gamma=0.98"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "is not a shorter run of this study's ce" in err and "gamma: 0.99 -> 0.98" in err
+    assert len(err.splitlines()) == 1
+
+
 @pytest.mark.parametrize("how", ["set", "config"])
 def test_reproduce_refuses_a_run_directory_of_another_config(how, reproduced, tmp_path, capsys):
     cfg = tmp_path / "cfg.json"

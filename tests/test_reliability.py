@@ -1,8 +1,16 @@
 """Reliability of runs: interruption and resume, a killed run, numerical health,
 determinism, and one-line errors for bad input (nothing written).
 
-The two subprocess tests (SIGINT, SIGKILL) compile and train three times over
-and are marked `slow` (`pytest -m slow tests/test_reliability.py`).
+The last part follows the reliability issue's four classes: 1. sizes (refused before
+anything is allocated or compiled; every integer field in its dtype's range; what
+fails inside XLA is one line), 2. checkpoints (verified where read, the previous one
+to fall back to, a run killed in its first chunk resumed, no temp file left), 3.
+metrics.csv and the other files (left as they are where not understood, no non-
+finite row written), 4. what a user sees (the compile said, the ETA without it, a
+second Ctrl-C at once).
+
+The subprocess tests of interruption (SIGINT, SIGKILL, a second SIGINT) compile and
+train several times over and are marked `slow` (`pytest -m slow tests/test_reliability.py`).
 """
 
 from __future__ import annotations
@@ -11,12 +19,14 @@ import csv
 import json
 import os
 import platform
-from pathlib import Path
 import re
+import resource
+import shutil
 import signal
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import jax
 import jax.numpy as jnp
@@ -24,15 +34,15 @@ import numpy as np
 import pytest
 from flax import serialization
 
-from hfojax import cli, ddpg, golden, run_files
+from hfojax import cli, ddpg, golden, run_files, training_run
 from hfojax import train as train_lib
 from hfojax.config import make_config
 from hfojax.errors import InputError, RunError
 from hfojax.report import read_metrics
 from hfojax.study import reproduce
 from hfojax.referee import GOAL
-from hfojax.run_files import (BEST, CHECKPOINT, CONFIG, METRIC_COLUMNS, METRICS, append_metrics,
-                           read_config)
+from hfojax.run_files import (BEST, CHECKPOINT, CHECKSUMS, CONFIG, FIFO_PREFIX, METRIC_COLUMNS,
+                              METRICS, PREVIOUS, append_metrics, read_config)
 from hfojax.training_run import LOSSES, TrainingRun, evaluate_run
 from tiny_runs import TINY, sets
 
@@ -319,8 +329,9 @@ def no_training(monkeypatch):
     ({"lr_critic": float("nan")}, "lr_critic"),
     ({"lr_actor": True}, "Config.lr_actor = True: must be a finite number > 0"),
     ({"rmr_alpha": float("inf")}, "Config.rmr_alpha = inf: must be a finite number"),
-    ({"select_episodes": -1}, "Config.select_episodes = -1: must be an integer >= 0"),
-    ({"predictor_updates": 0}, "Config.predictor_updates = 0: must be an integer >= 1"),
+    ({"select_episodes": -1}, "Config.select_episodes = -1: must be an integer in [0, "),
+    ({"predictor_updates": 0},
+     "Config.predictor_updates = 0: must be an integer in [1, 2147483647]"),
     ({"novelty_features": "ball"},
      "Config.novelty_features = 'ball': must be one of ['all', 'unrotated', 'unturned']"),
     ({"novelty": "rnd", "novelty_features": "unrotated"},
@@ -334,7 +345,7 @@ def no_training(monkeypatch):
     ({"positive_fraction": 1.5}, "Config.positive_fraction = 1.5: must be in [0, 1]"),
     ({"positive_fraction": 0.001},
      "Config.positive_fraction = 0.001: must be 0 or give at least one memory of the batch"),
-    ({"positive_tries": 0}, "Config.positive_tries = 0: must be an integer >= 1"),
+    ({"positive_tries": 0}, "Config.positive_tries = 0: must be an integer in [1, 2147483647]"),
     ({"scripted_explorer": True}, "Config.scripted_explorer = True: needs curiosity = false"),
     ({"explorer_choice": "game"},
      "Config.explorer_choice = 'game': must be one of ['step', 'episode']"),
@@ -359,10 +370,15 @@ def test_bad_set_value_is_one_line(tmp_path, capsys, no_training):
 @pytest.mark.parametrize("call, needle", [
     (lambda d: train_lib.evaluation_episodes(make_config("quick", "ce"), 0),
      "episodes = 0: must be an integer >= 1"),
-    (lambda d: evaluate_run(d, -5), "episodes = -5: must be an integer >= 1"),
-    (lambda d: evaluate_run(d, 10, seed=-1), "seed = -1: must be an integer >= 0"),
-    (lambda d: TrainingRun(make_config("quick", "ce"), d, 0), "seeds = 0: must be an integer >= 1"),
-    (lambda d: TrainingRun(make_config("quick", "ce"), d, 2, 1.5), "seed = 1.5: must be an integer >= 0"),
+    (lambda d: evaluate_run(d, -5), "episodes = -5: must be an integer in [1, 2147483647]"),
+    (lambda d: evaluate_run(d, 10, seed=-1), "seed = -1: must be an integer in [0, 4294967295]"),
+    (lambda d: evaluate_run(d, 10, seed=2**32), "seed = 4294967296: must be an integer in [0, "),
+    (lambda d: TrainingRun(make_config("quick", "ce"), d, 0),
+     "seeds = 0: must be an integer in [1, 2147483647]"),
+    (lambda d: TrainingRun(make_config("quick", "ce"), d, 2, 1.5),
+     "seed = 1.5: must be an integer in [0, 4294967295]"),
+    (lambda d: TrainingRun(make_config("quick", "ce"), d, 2, 2**32),  # PRNGKey would wrap to 0
+     "seed = 4294967296: must be an integer in [0, 4294967295]"),
     (lambda d: reproduce("quick", d, rounds=0), "rounds = 0: must be an integer >= 1"),
     (lambda d: reproduce("quick", d, episodes=2.5), "episodes = 2.5: must be an integer >= 1"),
     (lambda d: reproduce("quick", d, jobs=True), "jobs = True: must be an integer >= 1"),
@@ -753,3 +769,441 @@ def test_a_run_records_the_cpu_kind_that_moves_its_numbers(cpuinfo, kind, tmp_pa
     assert run_files.cpu_kind(str(path)) == (kind or platform.machine())
     assert run_files.platform().endswith(f":{run_files.cpu_kind()}:{len(os.sched_getaffinity(0))} "
                                       f"cores:jax {jax.__version__}")
+
+
+# === The issue's four classes: sizes, checkpoints, the run's other files, what a user sees ===
+
+def quiet(_line):
+    pass
+
+
+@pytest.fixture(scope="module")
+def checked_run(tmp_path_factory):
+    """Two chunks of the tiny DDPG config, 2 seeds (the quick preset's selection): its
+    checkpoints of iterations 80 and 40 and best models, with their checksums."""
+    run_dir = str(tmp_path_factory.mktemp("checked") / "run")
+    assert TrainingRun(tiny_config("ddpg"), run_dir, 2).train(log=quiet) == 0
+    return run_dir
+
+
+def copied(run_dir, tmp_path, name="run"):
+    return shutil.copytree(run_dir, str(tmp_path / name))
+
+
+def damage(path, size=4096):
+    """`size` random bytes in the middle of a file (its length unchanged)."""
+    blob = bytearray(Path(path).read_bytes())
+    middle = len(blob) // 2
+    blob[middle:middle + size] = np.random.default_rng(0).bytes(size)[:len(blob) - middle]
+    Path(path).write_bytes(bytes(blob))
+
+
+def temp_files(run_dir):
+    return [n for n in os.listdir(run_dir) if ".tmp" in n]
+
+
+def dead_pid() -> int:
+    """The id of a process that has ended."""
+    proc = subprocess.Popen(["true"])
+    proc.wait()
+    return proc.pid
+
+
+# --- 1. sizes: what cannot run is refused before anything is allocated or compiled -------
+
+ABSURD = [({"n_envs": 10**8, "replay_capacity": 7 * 10**8}, 1, "staging"),
+          ({}, 10**6, "replay"),
+          ({"hidden": [10**7]}, 1, "networks")]
+
+
+@pytest.mark.parametrize("values, seeds, part", ABSURD)
+def test_an_absurd_size_is_refused_at_once_naming_its_fields(values, seeds, part, tmp_path,
+                                                            capsys):
+    out = tmp_path / "out"
+    argv = ["train", "--agent", "ddpg", "--seeds", str(seeds), "--out", str(out),
+            *sets({**TINY, **values})]
+    assert cli.main(argv) == 2
+    line = one_line_error(capsys, "of memory, more than the ", silent=True)
+    assert f"{part} " in line and training_run.PART_FIELDS[part] in line, line
+    assert "GB available" in line and "smaller" in line
+    assert not out.exists()
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    t0 = time.perf_counter()
+    assert cli.main(argv) == 2  # the first call also traced JAX's primitives once
+    assert time.perf_counter() - t0 < 1.0
+    assert resource.getrusage(resource.RUSAGE_SELF).ru_maxrss - peak < 100_000  # KiB
+    one_line_error(capsys, "of memory")
+
+
+def test_the_address_space_limit_is_part_of_the_estimate(tmp_path, monkeypatch):
+    monkeypatch.setattr(resource, "getrlimit", lambda _: (2 * 10**9, resource.RLIM_INFINITY))
+    with pytest.raises(RunError, match=r"needs about 2\.2 GB of address space, more than the "
+                                       r"2\.0 GB the address-space limit allows"):
+        TrainingRun(tiny_config("ddpg"), str(tmp_path / "run"), 1).train(log=quiet)
+    assert not (tmp_path / "run").exists()
+
+
+@pytest.mark.parametrize("values", [{"n_envs": 10**9, "replay_capacity": 10**9},
+                                    {"n_envs": 10**8, "replay_capacity": 7 * 10**8}])
+def test_an_absurd_size_under_an_address_space_limit_is_one_line(values, tmp_path):
+    """The issue's probe: under an 8 GB address-space limit this hung on a lock, deaf to
+    SIGTERM; now it is refused before anything is allocated."""
+    limited = ["sh", "-c", f'ulimit -v {8 * 2**20} && exec "$@"', "sh"]  # KiB
+    done = subprocess.run([*limited, sys.executable, "-m", "hfojax", "train", "--agent", "ddpg",
+                           "--out", str(tmp_path / "out"), *sets({**TINY, **values})],
+                          capture_output=True, text=True, env=ENV, timeout=60)
+    assert done.returncode == 2 and done.stdout == "", done
+    err = done.stderr.strip().splitlines()
+    assert len(err) == 1 and "replay_capacity" in err[0], err
+    assert not (tmp_path / "out").exists()
+
+
+@pytest.mark.parametrize("values, needle", [
+    ({"replay_capacity": 2**31},
+     "Config.replay_capacity = 2147483648: must be an integer in [1, 715827882]"),
+    ({"frames_per_trial": 40_000}, "Config.frames_per_trial = 40000: must be an integer in [1, "
+                                   "32767]"),
+    ({"train_iters": 2**31}, "Config.train_iters = 2147483648: must be an integer in [1, "
+                             "2147483647]"),
+    ({"n_envs": 4096, "train_iters": 10**6},
+     "Config.train_iters = 1000000: must be <= 524287 with n_envs = 4096 (the explorer's "
+     "steps are counted in an int32)"),
+    ({"select_episodes": 10**7},
+     "Config.select_episodes = 10000000: must be an integer in [0, 4286394]"),
+    ({"hidden": (2**31,)},
+     "Config.hidden = (2147483648,): must be a non-empty tuple of positive integers"),
+    ({"warmup_iters": -1}, "Config.warmup_iters = -1: must be an integer in [0, 2147483647]"),
+])
+def test_every_integer_field_has_a_range_its_dtype_holds(values, needle):
+    with pytest.raises(InputError, match=re.escape(needle)):
+        make_config("quick", "ce-rmr", **values)
+
+
+def test_an_error_inside_xla_is_one_line_naming_the_likely_fields(tmp_path, capsys,
+                                                                  monkeypatch):
+    def out_of_memory(self):
+        raise jax.errors.JaxRuntimeError(
+            "RESOURCE_EXHAUSTED: Out of memory while trying to allocate 8000000000 bytes.\n"
+            "BufferAssignment OOM Debugging.")
+
+    monkeypatch.setattr(TrainingRun, "fresh_state", out_of_memory)
+    assert cli.main(["train", "--agent", "ddpg", "--out", str(tmp_path / "out"),
+                     *sets(TINY)]) == 2
+    line = one_line_error(capsys, "XLA failed: JaxRuntimeError: RESOURCE_EXHAUSTED: Out of "
+                                  "memory while trying to allocate 8000000000 bytes.")
+    assert "replay_capacity" in line and "n_envs" in line and "hidden" in line
+
+
+# --- 2. checkpoints: verified where read, with the previous one to fall back to ---------
+
+def test_a_damaged_checkpoint_is_detected_and_the_previous_one_used(checked_run, tmp_path,
+                                                                    capsys):
+    run_dir = copied(checked_run, tmp_path)
+    damage(os.path.join(run_dir, CHECKPOINT))
+    assert cli.main(["evaluate", run_dir, "--episodes", "4"]) == 0
+    note = one_line_error(capsys, f"{CHECKPOINT} is corrupt or truncated (its SHA-256 is not")
+    assert f"using the previous version, {run_dir}/{PREVIOUS[CHECKPOINT]} (iteration 40)" in note
+    assert json.loads(Path(run_dir, "evaluation.json").read_text())["iteration"] == 40
+    # a resume goes on from the previous one, and to the numbers of the run undamaged
+    logs = []
+    assert TrainingRun.open(run_dir).train(resume=True, log=logs.append) == 0
+    assert [line for line in logs if "corrupt" in line] == [note.removeprefix("hfojax: ")]
+    assert f"resuming {run_dir} at iteration 40" in logs
+    assert read_rows(run_dir) == read_rows(checked_run)
+    assert Path(run_dir, BEST).read_bytes() == Path(checked_run, BEST).read_bytes()
+    for name in (CHECKPOINT, PREVIOUS[CHECKPOINT]):  # the damaged one was never kept
+        assert Path(run_dir, name).read_bytes() == Path(checked_run, name).read_bytes()
+    assert checkpoint_iteration(run_dir) == 80
+
+
+@pytest.mark.parametrize("step", [0, 1, 2, 3])
+def test_a_write_stopped_at_any_step_leaves_a_verified_version(step, tmp_path, monkeypatch):
+    """A checkpoint's write, stopped before its `step`-th rename (3: not stopped): the
+    checksums' record, the last good one's link as the previous, the new one's rename."""
+    files = run_files.CheckedFiles(str(tmp_path))
+    for i, data in enumerate((b"one", b"two")):
+        files.write(CHECKPOINT, data, {"iteration": i})
+    renames, real = [], os.replace
+
+    def replace(src, dst):
+        if len(renames) == step:
+            raise KeyboardInterrupt  # a second Ctrl-C there (a kill -9 leaves the temp file)
+        renames.append(dst)
+        real(src, dst)
+
+    monkeypatch.setattr(run_files.os, "replace", replace)
+    if step < 3:
+        with pytest.raises(KeyboardInterrupt):
+            files.write(CHECKPOINT, b"three", {"iteration": 2})
+    else:
+        files.write(CHECKPOINT, b"three", {"iteration": 2})
+    monkeypatch.setattr(run_files.os, "replace", real)
+    assert not temp_files(tmp_path)
+    reader = run_files.CheckedFiles(str(tmp_path))
+    data, record, verified = reader.read(CHECKPOINT, quiet)
+    assert verified and data == (b"three" if step == 3 else b"two")
+    os.remove(tmp_path / CHECKPOINT)  # the latest lost: its previous is good too
+    logs = []
+    data, _, verified = run_files.CheckedFiles(str(tmp_path)).read(CHECKPOINT, logs.append)
+    assert verified and data == (b"two" if step == 3 else b"one" if step < 2 else b"two")
+    assert logs and "is missing; using the previous version" in logs[0]
+
+
+def test_without_a_good_checkpoint_left_it_is_one_line_and_nothing_changes(checked_run,
+                                                                          tmp_path, capsys):
+    run_dir = copied(checked_run, tmp_path)
+    for name in (CHECKPOINT, PREVIOUS[CHECKPOINT]):
+        damage(os.path.join(run_dir, name))
+    before = snapshot(run_dir)
+    for argv in (["evaluate", run_dir], ["train", "--resume", run_dir]):
+        assert cli.main(argv) == 2
+        one_line_error(capsys, "corrupt or truncated (its SHA-256 is not the one recorded when "
+                               "it was written), and no verified earlier version is left")
+    assert snapshot(run_dir) == before
+
+
+def test_a_damaged_best_model_falls_back_to_the_previous_one(checked_run, tmp_path, capsys):
+    run_dir = copied(checked_run, tmp_path)
+    damage(os.path.join(run_dir, BEST), size=64)
+    assert cli.main(["evaluate", run_dir, "--episodes", "4", "--model", "best"]) == 0
+    one_line_error(capsys, f"using the previous version, {run_dir}/{PREVIOUS[BEST]} "
+                           f"(iteration 40)")
+    assert json.loads(Path(run_dir, "evaluation_best.json").read_text())["iteration"] == 40
+
+
+def test_a_run_directory_written_before_checksums_loads_and_says_so_once(checked_run,
+                                                                         tmp_path):
+    run_dir = copied(checked_run, tmp_path)
+    for name in (CHECKSUMS, *PREVIOUS.values()):
+        os.remove(os.path.join(run_dir, name))
+    logs = []  # a resume at its end reads the checkpoint and the best model, trains nothing
+    assert TrainingRun.open(run_dir).train(resume=True, log=logs.append) == 0
+    notes = [line for line in logs if "no checksum" in line]
+    assert notes == [f"note: {run_dir} was written by an earlier hfojax: its checkpoints carry "
+                     f"no checksum and are read unverified (the next ones will carry one)"]
+    assert f"resuming {run_dir} at iteration 80" in logs
+
+
+@pytest.mark.parametrize("field, value, needle", [
+    ("n_envs", 16, "n_envs: 8 -> 16"), ("seeds", 3, "seeds: 2 -> 3"),
+    ("gamma", 0.5, "gamma: 0.99 -> 0.5")])
+def test_a_config_json_edited_against_its_checkpoint_names_the_field(field, value, needle,
+                                                                     checked_run, tmp_path,
+                                                                     capsys):
+    run_dir = copied(checked_run, tmp_path)
+    meta = json.loads(Path(run_dir, CONFIG).read_text())
+    (meta if field == "seeds" else meta["config"])[field] = value
+    Path(run_dir, CONFIG).write_text(json.dumps(meta))
+    before = snapshot(run_dir)
+    for argv in (["evaluate", run_dir], ["train", "--resume", run_dir]):
+        assert cli.main(argv) == 2
+        line = one_line_error(capsys, needle)
+        assert "corrupt" not in line and "was it edited?" in line
+    assert snapshot(run_dir) == before
+
+
+def test_a_checkpoint_the_disk_gives_back_otherwise_is_refused_the_last_kept(checked_run,
+                                                                             tmp_path,
+                                                                             monkeypatch):
+    run_dir = copied(checked_run, tmp_path)
+    run = TrainingRun.open(run_dir)
+    state, it, first_goal = run.load(log=quiet)
+    before = snapshot(run_dir)
+    monkeypatch.setattr(run_files, "holds", lambda path, parts: False)
+    with pytest.raises(RunError, match="the disk gave back other bytes than were written"):
+        run.save(state, it + 40, first_goal)
+    assert snapshot(run_dir) == before and not temp_files(run_dir)
+
+
+def test_a_failed_write_leaves_no_temp_file(checked_run, tmp_path, capsys, monkeypatch):
+    run_dir = copied(checked_run, tmp_path)
+
+    def no_rename(src, dst):
+        raise OSError(f"rename {src} failed")
+
+    monkeypatch.setattr(run_files.os, "replace", no_rename)
+    assert cli.main(["evaluate", run_dir, "--episodes", "4"]) == 2
+    one_line_error(capsys, "evaluation.json.tmp")
+    assert not temp_files(run_dir) and not os.path.exists(os.path.join(run_dir,
+                                                                       "evaluation.json"))
+
+
+def test_a_killed_writes_temp_files_are_removed_a_live_ones_kept(tmp_path):
+    dead = dead_pid()
+    names = [f"{CHECKPOINT}.tmp{dead}", f"evaluation.json.tmp{dead}", f"{FIFO_PREFIX}.tmp",
+             f"{METRICS}.tmp{os.getpid()}", f"notes.txt.tmp{dead}"]
+    for name in names:
+        (tmp_path / name).write_bytes(b"x")
+    assert run_files.remove_stale_temps(str(tmp_path)) == sorted(names[:3])
+    assert sorted(os.listdir(tmp_path)) == sorted(names[3:])
+
+
+def test_a_run_killed_in_its_first_chunk_resumes_from_its_config(checked_run, tmp_path,
+                                                                 capsys):
+    """Killed after the first chunk's metrics, before its checkpoint, inside its write:
+    --out refuses the directory, --resume trains it from iteration 0, to the numbers of a
+    run never killed, and leaves no temp file."""
+    run_dir = str(tmp_path / "run")
+    run = TrainingRun(tiny_config("ddpg"), run_dir, 2)
+    run.write_config()
+    append_metrics(os.path.join(run_dir, METRICS), read_rows(checked_run, drop=())[:2])
+    dead = dead_pid()
+    Path(run_dir, f"{CHECKPOINT}.tmp{dead}").write_bytes(b"\0" * 1000)
+    assert cli.main(["train", "--out", run_dir, *sets(TINY)]) == 2
+    one_line_error(capsys, f"already holds a run; use --resume {run_dir}")
+    assert cli.main(["train", "--resume", run_dir]) == 0
+    out = capsys.readouterr().out
+    assert f"{run_dir} has no checkpoint yet (it stopped in its first chunk): training it " \
+           f"from iteration 0" in out
+    assert f"removed {CHECKPOINT}.tmp{dead} from {run_dir}" in out
+    assert re.search(r"compiling the training program \(2 seed\(s\) x 8 environments, 40 "
+                     r"iterations a chunk\)\.\.\.\ncompiled in \d+\.\d s\n", out), out
+    assert read_rows(run_dir) == read_rows(checked_run)
+    assert not temp_files(run_dir)
+    assert Path(run_dir, CHECKPOINT).read_bytes() == Path(checked_run, CHECKPOINT).read_bytes()
+
+
+# --- 3. metrics.csv and the other files: never rewritten with less -----------------------
+
+def _rewrite_metrics(run_dir, edit):
+    path = Path(run_dir, METRICS)
+    lines = path.read_bytes().split(b"\r\n")
+    edit(lines)
+    path.write_bytes(b"\r\n".join(lines))
+
+
+def _cell(column, value):
+    """An edit of metrics.csv's first row: `column` set to `value` (bytes)."""
+    def edit(lines):
+        fields = lines[1].split(b",")
+        fields[METRIC_COLUMNS.index(column)] = value
+        lines[1] = b",".join(fields)
+    return edit
+
+
+GARBLED = {
+    "header": (lambda lines: lines.__setitem__(0, lines[0].replace(b"seed", b"sXed")),
+               "line 1: not metrics.csv's header (unknown column(s) 'sXed'; no 'seed'); "
+               "expected seed,chunk,iteration,"),
+    "nan": (_cell("mean_return", b"nan"), "line 2: mean_return = 'nan' is not a finite number"),
+    "blank": (_cell("wall_s", b""), "line 2: wall_s = '' is not a number"),
+    "short row": (lambda lines: lines.insert(2, b"0,1,40"),
+                  "line 3: 3 values where its header has 24 columns"),
+    "not UTF-8": (_cell("goals", b"\xff"), "line 2: byte 0xff is not UTF-8 text"),
+}
+
+
+@pytest.mark.parametrize("kind", sorted(GARBLED))
+def test_a_garbled_metrics_file_is_left_as_it_is_with_a_one_line_error(kind, checked_run,
+                                                                       tmp_path, capsys):
+    run_dir = copied(checked_run, tmp_path)
+    edit, needle = GARBLED[kind]
+    _rewrite_metrics(run_dir, edit)
+    before = snapshot(run_dir)
+    assert cli.main(["train", "--resume", run_dir, "--set", "train_iters=120"]) == 2
+    line = one_line_error(capsys, needle)
+    assert line.startswith(f"hfojax train: error: {run_dir}/{METRICS}, line "), line
+    assert snapshot(run_dir) == before
+    with pytest.raises(RunError, match=re.escape(needle)):  # the study's reader too
+        read_metrics(run_dir)
+
+
+def test_a_config_json_not_utf8_is_one_line(checked_run, tmp_path, capsys):
+    run_dir = copied(checked_run, tmp_path)
+    Path(run_dir, CONFIG).write_bytes(b'{"seeds": "\xe9"}')
+    for argv in (["evaluate", run_dir], ["train", "--resume", run_dir]):
+        assert cli.main(argv) == 2
+        one_line_error(capsys, f"{CONFIG}, line 1: byte 0xe9 is not UTF-8 text")
+    bad = tmp_path / "cfg.json"
+    bad.write_bytes(b'{"gamma": "\xe9"}')
+    assert cli.main(["train", "--config", str(bad), "--out", str(tmp_path / "out")]) == 2
+    one_line_error(capsys, f"--config {bad}: 'utf-8' codec can't decode byte 0xe9")
+
+
+def test_a_non_finite_metric_stops_the_run_before_its_row(tmp_path):
+    """Any quantity of a chunk, not only a loss: here the replay's mean return."""
+    run_dir = str(tmp_path / "run")
+    run = TrainingRun(tiny_config("ddpg"), run_dir, 2)
+    run._replay_mean_return = lambda state: np.array([0.0, np.nan], np.float32)
+    logs = []
+    assert run.train(log=logs.append) == 3
+    assert [line for line in logs if line.startswith("error:")] == [
+        f"error: non-finite replay_mean_return at iteration 40 (seed 1); stopped, nothing was "
+        f"checkpointed ({run_dir} holds its config only)"]
+    assert sorted(os.listdir(run_dir)) == [CONFIG]
+
+
+@pytest.mark.slow
+def test_a_diverging_run_stops_before_it_writes_a_non_finite_row(tmp_path):
+    """init_std 1e30: the predictor's error, the explorer's pay, overflows at once."""
+    run_dir = str(tmp_path / "run")
+    logs = []
+    code = TrainingRun(tiny_config("ce", init_std=1e30, train_iters=40), run_dir, 1).train(
+        log=logs.append)
+    assert code == 3
+    assert [line for line in logs if line.startswith("error:")] == [
+        f"error: non-finite intrinsic_mean at iteration 1 (seed 0); stopped, nothing was "
+        f"checkpointed ({run_dir} holds its config only)"]
+    assert sorted(os.listdir(run_dir)) == [CONFIG]
+
+
+# --- 4. what a user sees while it runs ----------------------------------------------------
+
+def test_the_eta_leaves_out_the_compile_and_a_second_signal_stops_at_once(checked_run,
+                                                                         tmp_path,
+                                                                         monkeypatch):
+    """A resume whose compile takes 1,000 s (a faked clock): the ETA after its first chunk
+    is that chunk's time, not the compile's. A first SIGINT then asks for the chunk's end,
+    a second stops at once (KeyboardInterrupt), that chunk's checkpoint kept."""
+    run_dir = copied(checked_run, tmp_path)
+    clock, real = {"offset": 0.0}, time.perf_counter
+    monkeypatch.setattr(time, "perf_counter", lambda: real() + clock["offset"])
+    compiled = TrainingRun._compiled
+
+    def slow(self, *args):
+        program, seconds = compiled(self, *args)
+        clock["offset"] += 1000.0
+        return program, seconds + 1000.0
+
+    monkeypatch.setattr(TrainingRun, "_compiled", slow)
+    records, logs = [], []
+
+    def progress(record):
+        records.append(record)
+        signal.raise_signal(signal.SIGINT)
+        signal.raise_signal(signal.SIGINT)
+
+    run = TrainingRun(tiny_config("ddpg", train_iters=160), run_dir, 2)
+    before = signal.getsignal(signal.SIGINT)  # a test worker's may be SIG_IGN
+    with pytest.raises(KeyboardInterrupt):
+        run.train(resume=True, log=logs.append, progress=progress)
+    assert [r["iteration"] for r in records] == [120]
+    assert records[0]["eta_s"] < 500, records  # 40 iterations more at the first chunk's rate
+    assert "SIGINT: finishing the current chunk, then checkpointing (again: stop at once, " \
+           "without this chunk)" in logs
+    assert signal.getsignal(signal.SIGINT) is before  # the handler put back
+    assert checkpoint_iteration(run_dir) == 120 and not temp_files(run_dir)
+
+
+@pytest.mark.slow
+def test_a_second_sigint_stops_a_long_chunk_at_once(tmp_path):
+    out, log = str(tmp_path / "run"), tmp_path / "stdout.txt"
+    endless = {**LONG, "train_iters": 10**6, "chunk_iters": 10**5}  # minutes a chunk
+    with open(log, "w") as stdout_file:
+        proc = subprocess.Popen(train_cmd(out, endless, seeds=1), stdout=stdout_file,
+                                stderr=subprocess.PIPE, text=True, env=ENV)
+        try:
+            wait_for(lambda: "compiled in" in log.read_text(), 300, proc, "the compile")
+            time.sleep(1)
+            proc.send_signal(signal.SIGINT)
+            time.sleep(1)
+            t0 = time.monotonic()
+            proc.send_signal(signal.SIGINT)
+            _, stderr = proc.communicate(timeout=30)
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+    assert time.monotonic() - t0 < 10
+    assert proc.returncode == 130 and stderr.strip() == "hfojax train: interrupted", stderr
+    assert "SIGINT: finishing the current chunk" in log.read_text()
+    assert not os.path.exists(os.path.join(out, CHECKPOINT)) and not temp_files(out)
