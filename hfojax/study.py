@@ -85,8 +85,8 @@ class StudyClock:
     Running agents end at their own ETAs; waiting ones then take the freed workers in
     turn, each for its `costs` (iterations, times COST_WITHOUT_CE without CE) at the
     running agents' seconds per unit of cost still to go, less the share `head_start`
-    says is done before it starts (CE's FIFO prefix). Given once every running agent has
-    reported.
+    says is done before it starts (in its own run, or CE's FIFO prefix). Given once every
+    running agent has reported.
     """
 
     def __init__(self, costs: dict[str, float], workers: int, head_start=lambda agent: 0.0):
@@ -274,10 +274,16 @@ def extend_runs(source: str, out: str, configs: dict, rounds: int, log=print) ->
                 os.link(os.path.join(src, name), os.path.join(dst, name))
             else:
                 copy_file(os.path.join(src, name), os.path.join(dst, name))
-        rows = read_metrics_rows(os.path.join(dst, METRICS))
-        start[agent] = max((int(r["iteration"]) for r in rows), default=0)
+        start[agent] = _iterations_trained(dst)
         log(f"[{agent}] goes on from iteration {start[agent]} of {src}")
     return start
+
+
+def _iterations_trained(run_dir: str) -> int:
+    """The last iteration in a run's metrics.csv (0 where it has none yet)."""
+    path = os.path.join(run_dir, METRICS)
+    rows = read_metrics_rows(path) if os.path.exists(path) else []
+    return max((int(r["iteration"]) for r in rows), default=0)
 
 
 def reproduce(preset: str, out: str, rounds: int = 5, episodes: int = 1000,
@@ -305,10 +311,13 @@ def reproduce(preset: str, out: str, rounds: int = 5, episodes: int = 1000,
     order = sorted(tasks, key=lambda t: (not configs[t["agent"]].curiosity,
                                          "fifo_prefix_of" in t))
 
-    def head_start(agent):  # the share of CE's iterations that CE + RMR's prefix will reach
+    trained = {a: _iterations_trained(by_agent[a]["run_dir"]) for a in agents}
+
+    def head_start(agent):  # the share of an agent's iterations done before it starts: in
+        # its own run (a resume, --extend) or, for CE, in CE + RMR's FIFO prefix
         source = by_agent[agent].get("fifo_prefix_of")
-        return (fifo_prefix_reach(read_fifo_prefix(source), configs["ce-rmr"])
-                / configs[agent].train_iters if source else 0.0)
+        prefix = fifo_prefix_reach(read_fifo_prefix(source), configs["ce-rmr"]) if source else 0
+        return max(trained[agent], prefix) / configs[agent].train_iters
 
     clock = StudyClock({t["agent"]: configs[t["agent"]].train_iters
                         * (1.0 if configs[t["agent"]].curiosity else COST_WITHOUT_CE)

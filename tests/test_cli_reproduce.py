@@ -9,7 +9,7 @@ import pytest
 
 from hfojax import cli, run_files
 from hfojax.config import make_config
-from hfojax.study import StudyClock
+from hfojax.study import StudyClock, _iterations_trained
 from hfojax.training_run import TrainingRun, fmt_time
 from tiny_runs import TINY, metrics_without_wall_time, sets
 
@@ -103,6 +103,10 @@ def test_the_long_study_goes_on_from_the_quick_ones_runs_to_the_same_numbers(rep
     extended, fresh = str(tmp_path / "extended"), str(tmp_path / "fresh")
     assert cli.main(["reproduce", "--out", extended, "--extend", reproduced, *longer]) == 0
     assert "[ce-rmr] goes on from iteration 40 of " in capsys.readouterr().out
+    # what the clock counts as done before an agent starts: the iterations its run holds
+    assert [_iterations_trained(os.path.join(extended, a)) for a in ("ce", "ce-rmr")] == [80, 80]
+    assert _iterations_trained(os.path.join(reproduced, "ce")) == 40
+    assert _iterations_trained(str(tmp_path / "none")) == 0
     assert cli.main(["reproduce", "--out", fresh, *longer]) == 0
     for agent in ("ce", "ce-rmr"):
         assert (metrics_without_wall_time(os.path.join(extended, agent))
