@@ -23,14 +23,10 @@ import sys
 import tempfile
 import time
 
-TINY = {"n_envs": 8, "hidden": [16], "predictor_hidden": [16], "batch_size": 16,
-        "replay_capacity": 2000, "frames_per_trial": 30, "untouched_time": 20,
-        "warmup_iters": 40, "updates_per_iter": 1, "train_iters": 80, "chunk_iters": 40}
+sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "tests"))
+from tiny_runs import TINY, sets  # noqa: E402  (the tests' tiny config, as --set arguments)
+
 ENV = {**os.environ, "JAX_PLATFORMS": "cpu"}
-
-
-def sets(values: dict) -> list[str]:
-    return [arg for k, v in values.items() for arg in ("--set", f"{k}={json.dumps(v)}")]
 
 
 def hfojax(*argv, limit_kib: int | None = None, timeout: float = 300):
