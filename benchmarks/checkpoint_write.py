@@ -3,7 +3,7 @@
     python benchmarks/checkpoint_write.py [--agent ce-rmr] [--seeds 5] [--repeats 3] [--json PATH]
 
 Builds the training state of `--seeds` seeds of the `quick` preset (the
-replay is most of it) and writes it as `TrainingRun.save` does (temp file, fsync,
+replay is most of it) and writes it as `Run.save` does (temp file, fsync,
 rename), alternately the old way and the streamed way, in one process, in a
 temporary directory under the current one (the disk that runs write to).
 Prints the best and median seconds of each, their ratio, and whether the two
@@ -20,10 +20,10 @@ import time
 
 from flax import serialization
 
-from hfojax import serialize
-from hfojax.config import make_config
-from hfojax.run_files import atomic_write
-from hfojax.training_run import TrainingRun
+from hfojax.runs import serialize
+from hfojax.learner.config import make_config
+from hfojax.runs.files import atomic_write
+from hfojax.runs.run import Run
 
 WAYS = {"flax to_bytes": serialization.to_bytes, "streamed": serialize.to_chunks}
 
@@ -44,7 +44,7 @@ def main():
     p.add_argument("--json")
     args = p.parse_args()
     with tempfile.TemporaryDirectory(dir=os.getcwd()) as out:
-        run = TrainingRun(make_config("quick", args.agent), out, args.seeds)
+        run = Run(make_config("quick", args.agent), out, args.seeds)
         target = {"state": run.fresh_state()}
         times = {way: [] for way in WAYS}
         for _ in range(args.repeats):

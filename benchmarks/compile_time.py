@@ -22,10 +22,10 @@ CHILD = r"""
 import json, sys, time, jax, jax.numpy as jnp
 sys.path.insert(0, sys.argv[1])
 from tiny_runs import TINY
-from hfojax.config import make_config
-from hfojax.train import Trainer
+from hfojax.learner.config import make_config
+from hfojax.learner.train import Learner
 c = make_config("quick", "ce-rmr", **{**TINY, "chunk_iters": 80})
-tr = Trainer(c)
+tr = Learner(c)
 chunk = jax.jit(jax.vmap(tr.run, in_axes=(0, None, None)), static_argnums=2)
 state = jax.jit(jax.vmap(tr.init))(jax.random.split(jax.random.PRNGKey(0), 2))
 t0 = time.perf_counter()

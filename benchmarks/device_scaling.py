@@ -4,7 +4,7 @@
 
 Each device count runs in its own process with
 `XLA_FLAGS=--xla_force_host_platform_device_count=N`: `--seeds` seeds of the
-quick preset, sharded over the seeds axis (`hfojax.sharding`). On one CPU the
+quick preset, sharded over the seeds axis (`hfojax.runs.sharding`). On one CPU the
 fake devices share the same cores, so this shows the sharded program's
 overhead, not a speed-up; on real devices it is the multi-device path.
 """
@@ -21,11 +21,11 @@ def one(seeds: int, devices: int, iters: int) -> dict:
     import jax
     import jax.numpy as jnp
 
-    from hfojax.config import make_config
-    from hfojax.training_run import TrainingRun
+    from hfojax.learner.config import make_config
+    from hfojax.runs.run import Run
 
     cfg = make_config("quick", "ce-rmr", warmup_iters=0)
-    run = TrainingRun(cfg, "unused", seeds, devices=devices)
+    run = Run(cfg, "unused", seeds, devices=devices)
     state = run.fresh_state()
     start = run.trainer.learn_start
     state, m = run._chunk(state, jnp.int32(start), iters)

@@ -3,7 +3,7 @@
     python benchmarks/env_throughput.py --batches 1 256 4096 16384 65536 --json out.json
 
 hfojax: `jax.jit(lax.scan(vmap(env.step)))` with uniformly random flat actions
-(`hfojax.actions.sample_flat`, drawn inside the scan), default parameters
+(`hfojax.env.actions.sample_flat`, drawn inside the scan), default parameters
 (noise on, HFO's rules), features, rewards and auto-reset included. For each
 batch size the scan is compiled and run once (warm-up), then timed on further
 calls with `block_until_ready`; each call continues from the previous call's
@@ -39,7 +39,7 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 import numpy_server  # noqa: E402  (benchmarks/numpy_server.py, the baseline)
 
 from hfojax import HFOEnv, make_params  # noqa: E402
-from hfojax.actions import sample_flat  # noqa: E402
+from hfojax.env.actions import sample_flat  # noqa: E402
 
 SERVER_CYCLES_PER_S = 3500.0
 DEFAULT_BATCHES = (1, 16, 256, 1024, 4096, 16384, 65536)

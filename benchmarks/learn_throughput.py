@@ -3,8 +3,8 @@
 One FULL UPDATE is what the CE agent does per learning step: an exploiter
 DDPG update (extrinsic reward, its Monte Carlo return), an explorer DDPG
 update (a second agent, intrinsic reward, its return) and a predictor update,
-from the same batch. In hfojax it is ``hfojax.ddpg.update`` twice plus
-``hfojax.curiosity.predictor_update`` inside ONE jitted function; the PyTorch
+from the same batch. In hfojax it is ``hfojax.learner.ddpg.update`` twice plus
+``hfojax.learner.curiosity.predictor_update`` inside ONE jitted function; the PyTorch
 baseline (``benchmarks/torch_reference.py``) is the same update written the
 way the paper's authors wrote it: eager, one network at a time.
 
@@ -25,7 +25,7 @@ and ``--quick-hidden``, default 256-256) and each batch size:
   much of the gap that is (``--torch-ftz``).
 
 Batches are random (fixed seed): obs and next obs ~ U(-1, 1), actions
-uniform within ``hfojax.actions.bounds(3)``, binary rewards, random returns,
+uniform within ``hfojax.env.actions.bounds(3)``, binary rewards, random returns,
 terminal flags; a pool of ``--pool`` distinct batches is generated before
 any timing and cycled through. Each measurement is repeated ``--repeats``
 times, the modes interleaved; the headline rate is the best repeat (on a
@@ -63,7 +63,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))  # torch_reference
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 
-from hfojax import actions, curiosity, ddpg, networks  # noqa: E402
+from hfojax.env import actions  # noqa: E402
+from hfojax.learner import curiosity, ddpg, networks  # noqa: E402
 
 STATE_DIM = 59
 N_KINDS = 3

@@ -7,8 +7,8 @@ rules as `hfojax` (dash / turn / kick / tackle, `_inc` with its caps, noise,
 post collisions and decay, the ball-player collision, stamina, the agent
 library's command rewrite, the HFO referee, the 59 features, the rewards and
 the auto-reset). It is a straightforward scalar port that mirrors
-`hfojax.physics`, `hfojax.actions`, `hfojax.referee`, `hfojax.features`,
-`hfojax.rewards` and `hfojax.env` function by function (same names, same
+`hfojax.env.physics`, `hfojax.env.actions`, `hfojax.env.referee`, `hfojax.env.features`,
+`hfojax.env.rewards` and `hfojax.env.environment` function by function (same names, same
 order), with `if` where `hfojax` computes every branch and selects.
 
 `tests/test_numpy_server.py` checks it against `hfojax` (noise off, and noise
@@ -26,7 +26,7 @@ import math
 
 import numpy as np
 
-from hfojax.params import REWARD_HAND_CRAFTED, EnvParams
+from hfojax.env.params import REWARD_HAND_CRAFTED, EnvParams
 
 DASH, TURN, KICK, TACKLE, NOOP = 0, 1, 2, 3, 4
 U_TURN, U_KICK_R, U_KICK_A, U_TACKLE, U_PLAYER_R, U_PLAYER_A, U_BALL_R, U_BALL_A = range(8)
@@ -538,7 +538,7 @@ class NumpyHFO:
 
 
 def flat_bounds(n_kinds: int, dash_power_min: float = 0.0):
-    """`hfojax.actions.bounds`: (lo, hi) of the flat action."""
+    """`hfojax.env.actions.bounds`: (lo, hi) of the flat action."""
     lo = [-1.0] * n_kinds + [dash_power_min, -180.0, -180.0, 0.0, -180.0, -180.0]
     hi = [1.0] * n_kinds + [100.0, 180.0, 180.0, 100.0, 180.0, 180.0]
     size = n_kinds + (5 if n_kinds == 3 else 6)

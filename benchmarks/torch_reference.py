@@ -26,9 +26,9 @@ Each DDPG update (Hausknecht & Stone 2016, and the authors' port of it):
 
 Networks: ``nn.Sequential`` of Linear + LeakyReLU(0.01), linear output,
 weights N(0, 0.01), zero biases (the paper's init; same as
-``hfojax.networks``).
+``hfojax.learner.networks``).
 
-The math matches ``hfojax.ddpg.update`` / ``hfojax.curiosity.predictor_update``
+The math matches ``hfojax.learner.ddpg.update`` / ``hfojax.learner.curiosity.predictor_update``
 (``learn_throughput.py --check`` compares one full update from identical
 parameters), except that the authors' predictor loss is torch's ``mse_loss``
 (mean over the 60 outputs) while ``hfojax`` sums over them (the paper's
@@ -75,7 +75,7 @@ class Critic(nn.Module):
 
 @dataclasses.dataclass(frozen=True)
 class DDPGConfig:
-    """Defaults: the paper / ``hfojax.ddpg.DDPGHyper``."""
+    """Defaults: the paper / ``hfojax.learner.ddpg.DDPGHyper``."""
 
     lr_actor: float = 1e-3
     lr_critic: float = 1e-3

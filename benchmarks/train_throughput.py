@@ -2,7 +2,7 @@
 
     python benchmarks/train_throughput.py [--json PATH] [--quick-envs 64 256 ...]
 
-Acting, staging, replay and updates included (`Trainer.run`, vmapped over
+Acting, staging, replay and updates included (`Learner.run`, vmapped over
 seeds), timed after learning has started. Each configuration runs in its own
 subprocess, so its peak memory (ru_maxrss) is its own; beside it, the training
 state's size computed from its arrays (replay included). Reports
@@ -58,13 +58,13 @@ def measure(preset: str, agent: str, n_envs: int, seeds: int, iters: int, profil
     import jax
     import jax.numpy as jnp
 
-    from hfojax.config import make_config
-    from hfojax.train import Trainer
+    from hfojax.learner.config import make_config
+    from hfojax.learner.train import Learner
 
     cfg = make_config(preset, agent, **{
         "n_envs": n_envs, "warmup_iters": 0,
         "replay_capacity": max(make_config(preset, agent).replay_capacity, n_envs), **sets})
-    trainer = Trainer(cfg)
+    trainer = Learner(cfg)
     keys = jax.random.split(jax.random.PRNGKey(0), seeds)
     shapes = jax.eval_shape(jax.vmap(trainer.init), keys)
     state_bytes = sum(x.size * x.dtype.itemsize for x in jax.tree.leaves(shapes))

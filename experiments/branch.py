@@ -32,12 +32,12 @@ import sys
 import jax
 
 from hfojax.cli import overrides_from, parse_override
-from hfojax.config import AGENTS, for_agent, make_config
+from hfojax.learner.config import AGENTS, for_agent, make_config
 from hfojax.errors import REFUSALS, RunError, require_int
-from hfojax.run_files import BEST, config_diff, read_config, require_no_run
-from hfojax.training_run import TrainingRun, replay_read_as
+from hfojax.runs.files import BEST, config_diff, read_config, require_no_run
+from hfojax.runs.run import Run, replay_read_as
 
-NETWORKS = ("exploiter", "explorer", "predictor")  # train.TrainState's learners
+NETWORKS = ("exploiter", "explorer", "predictor")  # train.TrainingState's learners
 # a DDPG learner's half's parts, as ddpg.AgentState's fields: its weights, target, Adam state
 PARTS = {"params": "{}_params", "target": "target_{}_params", "opt": "{}_opt_state"}
 # the learners, the DDPG learners' halves (each with all its parts) and the parts alone
@@ -77,7 +77,7 @@ def swapped(state, donor, names):
     return state
 
 
-def swap_into(donor: TrainingRun, state, iteration: int, run: TrainingRun, names):
+def swap_into(donor: Run, state, iteration: int, run: Run, names):
     """`run`'s training `state` with `donor`'s learners, halves or parts `names` at its
     last checkpoint; RunError unless that checkpoint is at `iteration` and they have
     `run`'s seeds and shapes."""
@@ -94,8 +94,8 @@ def swap_into(donor: TrainingRun, state, iteration: int, run: TrainingRun, names
 
 
 def branch(source_dir: str, config, run_dir: str, devices=1, networks_from: str | None = None,
-           networks: tuple[str, ...] = NETWORKS, rekey: int | None = None) -> TrainingRun:
-    """The branch's TrainingRun (module docstring); train it with `train(resume=True)`."""
+           networks: tuple[str, ...] = NETWORKS, rekey: int | None = None) -> Run:
+    """The branch's Run (module docstring); train it with `train(resume=True)`."""
     if rekey is not None:
         rekey = require_int("rekey", rekey, 0, 2**32 - 1)  # fold_in's data is uint32
     if isinstance(networks, str):
@@ -105,8 +105,8 @@ def branch(source_dir: str, config, run_dir: str, devices=1, networks_from: str 
             any(holds(n, m) for n in networks for m in networks if m != n):
         raise RunError(f"networks {','.join(networks) or '(none)'}: must be distinct "
                        f"names of {','.join(SWAPPABLE)}, none with a part of itself")
-    source = TrainingRun.open(source_dir)
-    run = TrainingRun(config, run_dir, source.seeds, source.seed, devices)
+    source = Run.open(source_dir)
+    run = Run(config, run_dir, source.seeds, source.seed, devices)
     require_no_run(run_dir)
     changes = config_diff(source.config, config)
 
@@ -120,7 +120,7 @@ def branch(source_dir: str, config, run_dir: str, devices=1, networks_from: str 
     run.require_reaches(source_dir, it)  # before a donor's checkpoint is read
     state, best_from = carried(state), source
     if networks_from:
-        donor = TrainingRun.open(networks_from)
+        donor = Run.open(networks_from)
         state = swap_into(donor, state, it, run, networks)
         changes = changes + [f"{', '.join(networks)} from {networks_from}"]
         best_from = donor if any(holds(n, BEST_MODEL_PART) for n in networks) else source

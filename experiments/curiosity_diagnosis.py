@@ -20,19 +20,19 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from hfojax import curiosity
-from hfojax.actions import KICK, KIND_NAMES
+from hfojax.learner import curiosity
+from hfojax.env.actions import KICK, KIND_NAMES
 from hfojax.cli import parse_override
-from hfojax.config import make_config
-from hfojax.features import KICKABLE
-from hfojax.train import Trainer
+from hfojax.learner.config import make_config
+from hfojax.env.features import KICKABLE
+from hfojax.learner.train import Learner
 
 
 def _kind(k: int) -> str:
     return KIND_NAMES[k].lower()
 
 
-def report(trainer: Trainer, state, key, samples: int) -> dict:
+def report(trainer: Learner, state, key, samples: int) -> dict:
     batch = trainer.buffer.sample(state.replay, key, samples)
     err = np.asarray(curiosity.prediction_error(
         state.predictor.params, batch["obs"], batch["action"], batch["next_obs"], batch["reward"],
@@ -71,7 +71,7 @@ def main():
     args = parser.parse_args()
     overrides = {**dict(args.set), "noise": args.noise == "on"}
     config = make_config("quick", "ce", **overrides)
-    trainer = Trainer(config)
+    trainer = Learner(config)
     state = jax.jit(trainer.init)(jax.random.PRNGKey(args.seed))
     run = jax.jit(trainer.run, static_argnums=2, donate_argnums=0)
     for r in range(args.reports):

@@ -3,7 +3,7 @@
     python experiments/random_agent.py --episodes 100000
 
 Every step a uniformly random flat action (kind scores and parameters within
-their bounds, `hfojax.actions.sample_flat`), in one vmapped, jitted run.
+their bounds, `hfojax.env.actions.sample_flat`), in one vmapped, jitted run.
 Prints the goal rate and the share of each outcome.
 """
 
@@ -14,8 +14,8 @@ import time
 import jax
 
 from hfojax import HFOEnv, make_params
-from hfojax.actions import sample_flat
-from hfojax.policy_episodes import make_episodes, summary
+from hfojax.env.actions import sample_flat
+from hfojax.env.rollout import make_episodes, summary
 
 N_KINDS = 3
 

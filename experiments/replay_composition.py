@@ -4,7 +4,7 @@
 
 With the binary reward, a memory's stored Monte Carlo return is R = reward_scale *
 gamma^k when it came k steps before a goal of its episode, and 0 when the episode did
-not score (`hfojax.staging`). So k = log(R / reward_scale) / log(gamma). Prints one JSON
+not score (`hfojax.learner.staging`). So k = log(R / reward_scale) / log(gamma). Prints one JSON
 line per run and seed: the memories stored, the share of failures (R = 0), the share of
 all stored memories in each band of k (`--bands 30 60 100`: k < 30, 30 to 59, 60 to 99,
 100 or more) and the goal memories' mean R. It also counts the goal episodes stored (one
@@ -26,14 +26,14 @@ import json
 import jax
 import numpy as np
 
-from hfojax.config import REWARD_BINARY
+from hfojax.learner.config import REWARD_BINARY
 from hfojax.errors import RunError
-from hfojax.report import read_metrics
-from hfojax.training_run import TrainingRun
+from hfojax.study.report import read_metrics
+from hfojax.runs.run import Run
 
 
 def composition(run_dir: str, bands: list[int]) -> list[dict]:
-    run = TrainingRun.open(run_dir)
+    run = Run.open(run_dir)
     c = run.config
     if c.reward_kind != REWARD_BINARY:
         raise RunError(f"{run_dir}: reward_kind {c.reward_kind}: only a binary-reward run's "

@@ -2,7 +2,7 @@
 
     python experiments/scripted_agent.py --episodes 1000
 
-The policy is `hfojax.scripted`. Prints the goal rate and the mean steps per
+The policy is `hfojax.env.scripted`. Prints the goal rate and the mean steps per
 goal (the Helios champion agent: 0.962, 72).
 """
 
@@ -12,8 +12,8 @@ import json
 import jax
 
 from hfojax import HFOEnv, make_params
-from hfojax.policy_episodes import make_episodes, summary
-from hfojax.scripted import N_KINDS, policy
+from hfojax.env.rollout import make_episodes, summary
+from hfojax.env.scripted import N_KINDS, policy
 
 
 def main():

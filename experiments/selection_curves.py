@@ -20,8 +20,8 @@ import argparse
 import json
 import os
 
-from hfojax.report import LABELS, PAPER_TABLE1, read_metrics
-from hfojax.run_files import METRIC_COLUMNS, METRICS
+from hfojax.study.report import LABELS, PAPER_TABLE1, read_metrics
+from hfojax.runs.files import METRIC_COLUMNS, METRICS
 
 SELECTION = "select_success"
 CURVE_COLUMNS = tuple(c for c in METRIC_COLUMNS if c not in ("seed", "chunk", "iteration"))
@@ -49,7 +49,7 @@ def curves(run_dir: str, last: int, until: int | None = None,
 
 def plot(lines: list[dict], path: str, column: str = SELECTION, log_y: bool = False) -> None:
     """The curves, one line per run and seed, against iterations (PNG)."""
-    from hfojax.render import new_figure
+    from hfojax.env.render import new_figure
 
     fig = new_figure((6, 4), 100)
     ax = fig.add_subplot()

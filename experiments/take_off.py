@@ -21,7 +21,7 @@ from __future__ import annotations
 import argparse
 import json
 
-from hfojax.report import read_metrics
+from hfojax.study.report import read_metrics
 
 
 def collapses(iterations: list[int], selection: list[float], rise: float = 0.5,

@@ -2,18 +2,18 @@
 
 __version__ = "0.1.0"
 
-from hfojax.actions import Action
-from hfojax.env import EnvState, HFOEnv
+from hfojax.env.actions import Action
+from hfojax.env.environment import EnvState, HFOEnv
 from hfojax.errors import InputError
-from hfojax.params import EnvParams, from_server_param, make_params
-from hfojax.referee import GOAL, IN_GAME, OUT_OF_BOUNDS, OUT_OF_TIME, OUTCOME_NAMES
+from hfojax.env.params import EnvParams, from_server_param, make_params
+from hfojax.env.referee import GOAL, IN_GAME, OUT_OF_BOUNDS, OUT_OF_TIME, OUTCOME_NAMES
 
-try:  # Gymnasium's ids hfojax/Soccer-v0 and hfojax/SoccerEmptyGoal-v0 (hfojax.soccer)
+try:  # Gymnasium's ids hfojax/Soccer-v0 and hfojax/SoccerEmptyGoal-v0 (hfojax.env.wrappers.gymnasium)
     import gymnasium  # noqa: F401
 except ImportError:
     pass
 else:
-    from hfojax import soccer
+    from hfojax.env.wrappers import gymnasium as soccer
 
     soccer.register()
 

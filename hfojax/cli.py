@@ -18,7 +18,7 @@ import json
 import os
 import sys
 
-from hfojax.config import AGENTS, FIELDS, PRESETS, make_config, require_overrides
+from hfojax.learner.config import AGENTS, FIELDS, PRESETS, make_config, require_overrides
 
 
 class CliError(Exception):
@@ -72,8 +72,8 @@ def _config_from(args):
 
 def _resumed_config(run_dir: str, args):
     """The config of the run in `run_dir` with this command's --set / --config changes
-    (`TrainingRun` refuses all but train_iters)."""
-    from hfojax.run_files import read_config
+    (`Run` refuses all but train_iters)."""
+    from hfojax.runs.files import read_config
 
     config, _, _ = read_config(run_dir)
     for flag in ("preset", "agent"):
@@ -85,14 +85,14 @@ def _resumed_config(run_dir: str, args):
 
 
 def cmd_train(args) -> int:
-    from hfojax.run_files import holds_run, read_config
-    from hfojax.training_run import TrainingRun
+    from hfojax.runs.files import holds_run, read_config
+    from hfojax.runs.run import Run
 
     if args.resume:
         if args.seeds is not None or args.seed is not None:
             raise CliError("--resume takes the seeds of the run it resumes: no --seeds or --seed")
         _, seeds, seed = read_config(args.resume)
-        return TrainingRun(_resumed_config(args.resume, args), args.resume, seeds, seed,
+        return Run(_resumed_config(args.resume, args), args.resume, seeds, seed,
                            args.devices).train(resume=True)
     if not args.out:
         raise CliError("train needs --out DIR (or --resume DIR)")
@@ -101,14 +101,14 @@ def cmd_train(args) -> int:
     if holds_run(args.out):
         raise CliError(f"{args.out} already holds a run; use --resume {args.out} or another --out")
     seeds, seed = args.seeds or 1, args.seed or 0
-    run = TrainingRun(config, args.out, seeds, seed, args.devices)  # checks --devices
+    run = Run(config, args.out, seeds, seed, args.devices)  # checks --devices
     run.require_memory()
     print(f"training {seeds} seed(s) of {config.agent} ({config.preset}) into {args.out}")
     return run.train()
 
 
 def cmd_evaluate(args) -> int:
-    from hfojax.training_run import evaluate_run
+    from hfojax.runs.run import evaluate_run
 
     result = evaluate_run(args.run_dir, args.episodes, model=args.model)
     selected = result.get("selected_iteration")
@@ -128,7 +128,7 @@ def _default_jobs(n_agents: int) -> int:
 
 
 def cmd_reproduce(args) -> int:
-    from hfojax.study import reproduce
+    from hfojax.study.reproduce import reproduce
 
     jobs = args.jobs or _default_jobs(len(args.agents))
     reproduce(args.preset, args.out, rounds=args.rounds, episodes=args.episodes,
@@ -141,16 +141,16 @@ def cmd_render(args) -> int:
     import jax
     import numpy as np
 
-    from hfojax import render
-    from hfojax.training_run import TrainingRun
-    from hfojax.train import greedy_policy
+    from hfojax.env import render
+    from hfojax.runs.run import Run
+    from hfojax.learner.train import greedy_policy
 
     folder = os.path.dirname(os.path.abspath(args.out))
     if not args.out.lower().endswith(".gif"):  # checked before the episodes are played
         raise CliError(f"--out {args.out}: must name a .gif file")
     if not os.path.isdir(folder):
         raise CliError(f"--out {args.out}: no directory {folder}")
-    run = TrainingRun.open(args.run_dir)
+    run = Run.open(args.run_dir)
     if not 0 <= args.seed_index < run.seeds:
         raise CliError(f"--seed-index {args.seed_index} is not in [0, {run.seeds - 1}]")
     config = run.config

@@ -7,11 +7,12 @@ from pathlib import Path
 
 import pytest
 
-from hfojax import cli, run_files
-from hfojax.report import read_metrics
-from hfojax.run_files import BEST, CHECKPOINT, METRICS
-from scripts import load_script
-from tiny_runs import TINY, metrics_without_wall_time, sets
+from hfojax import cli
+from hfojax.runs import files as run_files
+from hfojax.study.report import read_metrics
+from hfojax.runs.files import BEST, CHECKPOINT, METRICS
+from tests.scripts import load_script
+from tests.tiny_runs import TINY, metrics_without_wall_time, sets
 
 
 @pytest.fixture(scope="module")

@@ -3,7 +3,7 @@
 import json
 import os
 
-from hfojax.run_files import METRICS
+from hfojax.runs.files import METRICS
 
 TINY = {"n_envs": 8, "hidden": [16], "predictor_hidden": [16], "batch_size": 16,
         "replay_capacity": 2000, "frames_per_trial": 30, "untouched_time": 20,

@@ -1,0 +1,1 @@
+"""The environment under other libraries' interfaces: `gymnasium` (gym-soccer's tasks)."""
