@@ -1,6 +1,6 @@
 """Checkpoint writes: flax's `to_bytes` then one write, against `serialize.to_chunks` streamed.
 
-    python benchmarks/checkpoint_write.py [--agent ce-rmr] [--seeds 5] [--repeats 3] [--json PATH]
+    python -m benchmarks.checkpoint_write [--agent ce-rmr] [--seeds 5] [--repeats 3] [--json PATH]
 
 Builds the training state of `--seeds` seeds of the `quick` preset (the
 replay is most of it) and writes it as `Run.save` does (temp file, fsync,
@@ -21,7 +21,7 @@ import time
 from flax import serialization
 
 from hfojax.runs import serialize
-from hfojax.learner.config import make_config
+from hfojax.learner.presets import make_config
 from hfojax.runs.files import atomic_write
 from hfojax.runs.run import Run
 

@@ -2,10 +2,10 @@
 
 Each variant runs in a fresh process (XLA reads its flags once per process): trace and
 lower, compile, then run 80 iterations of 2 vmapped tiny CE + RMR seeds (the tests'
-config, `tests/tiny_runs.py`), printing the seconds of each part and a digest of the
+config, the `tiny` preset), printing the seconds of each part and a digest of the
 metrics, so that the variants' numbers can be compared too.
 
-    python benchmarks/compile_time.py --json benchmarks/results/compile_time.json
+    python -m benchmarks.compile_time --json benchmarks/results/compile_time.json
 """
 
 from __future__ import annotations
@@ -17,14 +17,11 @@ import subprocess
 import sys
 import tempfile
 
-TESTS = os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "tests")
 CHILD = r"""
-import json, sys, time, jax, jax.numpy as jnp
-sys.path.insert(0, sys.argv[1])
-from tiny_runs import TINY
-from hfojax.learner.config import make_config
+import json, time, jax, jax.numpy as jnp
+from hfojax.learner.presets import make_config
 from hfojax.learner.train import Learner
-c = make_config("quick", "ce-rmr", **{**TINY, "chunk_iters": 80})
+c = make_config("tiny", "ce-rmr", chunk_iters=80)
 tr = Learner(c)
 chunk = jax.jit(jax.vmap(tr.run, in_axes=(0, None, None)), static_argnums=2)
 state = jax.jit(jax.vmap(tr.init))(jax.random.split(jax.random.PRNGKey(0), 2))
@@ -55,7 +52,7 @@ def measure(flags: str, cache_dir: str | None) -> dict:
         env.update(JAX_COMPILATION_CACHE_DIR=cache_dir,
                    JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS="0",
                    JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES="0")
-    out = subprocess.run([sys.executable, "-c", CHILD, TESTS], env=env, capture_output=True,
+    out = subprocess.run([sys.executable, "-c", CHILD], env=env, capture_output=True,
                          text=True, check=True)
     return json.loads(out.stdout.strip().splitlines()[-1])
 

@@ -1,6 +1,6 @@
 """Scaling of the training loop over 1, 2, 4 (fake CPU) devices with jax.sharding.
 
-    python benchmarks/device_scaling.py [--devices 1 2 4] [--seeds 4] [--json PATH]
+    python -m benchmarks.device_scaling [--devices 1 2 4] [--seeds 4] [--json PATH]
 
 Each device count runs in its own process with
 `XLA_FLAGS=--xla_force_host_platform_device_count=N`: `--seeds` seeds of the
@@ -21,13 +21,13 @@ def one(seeds: int, devices: int, iters: int) -> dict:
     import jax
     import jax.numpy as jnp
 
-    from hfojax.learner.config import make_config
+    from hfojax.learner.presets import make_config
     from hfojax.runs.run import Run
 
     cfg = make_config("quick", "ce-rmr", warmup_iters=0)
     run = Run(cfg, "unused", seeds, devices=devices)
     state = run.fresh_state()
-    start = run.trainer.learn_start
+    start = run.learner.learn_start
     state, m = run._chunk(state, jnp.int32(start), iters)
     jax.block_until_ready(m)
     t0 = time.perf_counter()

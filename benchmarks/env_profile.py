@@ -1,6 +1,6 @@
 """Where the environment step's time goes, by part of the code.
 
-    python benchmarks/env_profile.py --batch 8192 --steps 32 --json out.json
+    python -m benchmarks.env_profile --batch 8192 --steps 32 --json out.json
 
 Runs the loop of `benchmarks/env_throughput.py` (random flat actions,
 `jit(lax.scan(vmap(env.step)))`, default parameters passed as an argument) at
@@ -27,16 +27,14 @@ import json
 import os
 import re
 import shutil
-import sys
 import tempfile
 import time
 
 import jax
 
-sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-import env_throughput  # noqa: E402  (the loop it times, and the CPU's name)
+from benchmarks import env_throughput  # the loop it times, and the CPU's name
 
-from hfojax import HFOEnv, make_params  # noqa: E402
+from hfojax import HFOEnv, make_params
 
 
 def _tables(hlo: str):

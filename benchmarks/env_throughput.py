@@ -1,6 +1,6 @@
 """Environment steps per second: hfojax batched vs a NumPy server-style loop.
 
-    python benchmarks/env_throughput.py --batches 1 256 4096 16384 65536 --json out.json
+    python -m benchmarks.env_throughput --batches 1 256 4096 16384 65536 --json out.json
 
 hfojax: `jax.jit(lax.scan(vmap(env.step)))` with uniformly random flat actions
 (`hfojax.env.actions.sample_flat`, drawn inside the scan), default parameters
@@ -35,11 +35,10 @@ import time
 import jax
 import jax.numpy as jnp
 
-sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-import numpy_server  # noqa: E402  (benchmarks/numpy_server.py, the baseline)
+from benchmarks import numpy_server  # the baseline: the same rules in NumPy
 
-from hfojax import HFOEnv, make_params  # noqa: E402
-from hfojax.env.actions import sample_flat  # noqa: E402
+from hfojax import HFOEnv, make_params
+from hfojax.env.actions import sample_flat
 
 SERVER_CYCLES_PER_S = 3500.0
 DEFAULT_BATCHES = (1, 16, 256, 1024, 4096, 16384, 65536)

@@ -39,9 +39,9 @@ for this check; for timing it uses the authors' ``mse_loss``, same cost).
 
 Usage::
 
-    python benchmarks/learn_throughput.py                     # paper + quick nets, batch 32 and 256
-    python benchmarks/learn_throughput.py --batches 32 --updates 50 --json /tmp/lt.json
-    python benchmarks/learn_throughput.py --skip-torch        # hfojax only
+    python -m benchmarks.learn_throughput                     # paper + quick nets, batch 32 and 256
+    python -m benchmarks.learn_throughput --batches 32 --updates 50 --json /tmp/lt.json
+    python -m benchmarks.learn_throughput --skip-torch        # hfojax only
 """
 
 from __future__ import annotations
@@ -57,14 +57,11 @@ from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))  # run from a checkout
-sys.path.insert(0, str(Path(__file__).resolve().parent))  # torch_reference
+import jax
+import jax.numpy as jnp
 
-import jax  # noqa: E402
-import jax.numpy as jnp  # noqa: E402
-
-from hfojax.env import actions  # noqa: E402
-from hfojax.learner import curiosity, ddpg, networks  # noqa: E402
+from hfojax.env import actions
+from hfojax.learner import curiosity, ddpg, networks
 
 STATE_DIM = 59
 N_KINDS = 3
@@ -239,7 +236,7 @@ def _max_diff(params, module) -> float:
 def consistency_check(hidden, n_updates: int, batch: int, seed: int) -> dict:
     """Same initial parameters, same batches: hfojax vs torch after n full updates."""
     import torch
-    import torch_reference as tr
+    from benchmarks import torch_reference as tr
 
     hj = HfojaxUpdate(tuple(hidden), seed)
     carry = hj.init()
@@ -314,7 +311,7 @@ def bench_config(name, hidden, batch, args, torch_mod) -> dict:
     # torch, eager.
     tf = None
     if torch_mod is not None:
-        import torch_reference as tr
+        from benchmarks import torch_reference as tr
         lo, hi = actions.bounds(N_KINDS)
         batches_t = [{kk: torch_mod.from_numpy(v[i].copy()) for kk, v in pool_np.items()}
                      for i in range(args.pool)]

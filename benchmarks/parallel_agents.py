@@ -1,6 +1,6 @@
 """Agents in parallel: `hfojax reproduce --jobs 1` against `--jobs N` on the same work.
 
-    python benchmarks/parallel_agents.py [--jobs 2] [--iters 1600] [--rounds 5] [--json PATH]
+    python -m benchmarks.parallel_agents [--jobs 2] [--iters 1600] [--rounds 5] [--json PATH]
 
 Runs the whole `reproduce` command (training, test episodes, table, figures)
 for `--agents` with the quick preset shortened to `--iters` iterations, once

@@ -1,6 +1,6 @@
 """Environment steps per second of the whole compiled training loop.
 
-    python benchmarks/train_throughput.py [--json PATH] [--quick-envs 64 256 ...]
+    python -m benchmarks.train_throughput [--json PATH] [--quick-envs 64 256 ...]
 
 Acting, staging, replay and updates included (`Learner.run`, vmapped over
 seeds), timed after learning has started. Each configuration runs in its own
@@ -13,7 +13,7 @@ state's size computed from its arrays (replay included). Reports
 
 One configuration alone, with Config fields changed (`hfojax train --set`'s syntax),
 e.g. the MP-DQN learner with advantage learning:
-    python benchmarks/train_throughput.py --one quick ce-rmr 128 5 100 learner=mp-dqn advantage_alpha=0.9
+    python -m benchmarks.train_throughput --one quick ce-rmr 128 5 100 learner=mp-dqn advantage_alpha=0.9
 With --profile DIR, one more call of the same length runs under `jax.profiler.trace` (its
 trace in DIR), and the ms per iteration of each kind of XLA operation (the name without
 its number: `dot`, a fusion's kind) is printed before the JSON line.
@@ -58,7 +58,7 @@ def measure(preset: str, agent: str, n_envs: int, seeds: int, iters: int, profil
     import jax
     import jax.numpy as jnp
 
-    from hfojax.learner.config import make_config
+    from hfojax.learner.presets import make_config
     from hfojax.learner.train import Learner
 
     cfg = make_config(preset, agent, **{

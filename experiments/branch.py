@@ -32,9 +32,10 @@ import sys
 import jax
 
 from hfojax.cli import overrides_from, parse_override
-from hfojax.learner.config import AGENTS, for_agent, make_config
+from hfojax.learner.presets import AGENTS, for_agent, make_config
 from hfojax.errors import REFUSALS, RunError, require_int
-from hfojax.runs.files import BEST, config_diff, read_config, require_no_run
+from hfojax.runs.config_record import config_diff, read_config
+from hfojax.runs.files import BEST, require_no_run
 from hfojax.runs.run import Run, replay_read_as
 
 NETWORKS = ("exploiter", "explorer", "predictor")  # train.TrainingState's learners

@@ -23,7 +23,7 @@ import numpy as np
 from hfojax.learner import curiosity
 from hfojax.env.actions import KICK, KIND_NAMES
 from hfojax.cli import parse_override
-from hfojax.learner.config import make_config
+from hfojax.learner.presets import make_config
 from hfojax.env.features import KICKABLE
 from hfojax.learner.train import Learner
 

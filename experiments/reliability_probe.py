@@ -23,8 +23,13 @@ import sys
 import tempfile
 import time
 
-sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "tests"))
-from tiny_runs import TINY, sets  # noqa: E402  (the tests' tiny config, as --set arguments)
+TINY = ("--preset", "tiny")  # every part of a run, in seconds (hfojax.learner.presets)
+
+
+def sets(values: dict) -> list[str]:
+    """Config fields as `--set name=JSON` arguments."""
+    return [a for k, v in values.items() for a in ("--set", f"{k}={json.dumps(v)}")]
+
 
 ENV = {**os.environ, "JAX_PLATFORMS": "cpu"}
 
@@ -74,7 +79,7 @@ def main() -> int:
     base = os.path.join(root, "base")
     if not os.path.exists(os.path.join(base, "checkpoint.msgpack")):
         code, _, err, _ = hfojax("train", "--agent", "ddpg", "--seeds", "2", "--out", base,
-                                 *sets(TINY))
+                                 *TINY)
         assert code == 0, err
     results = []
 
@@ -108,7 +113,7 @@ def main() -> int:
         out = new("size")
         case(f"size: {label}", lambda v=values, s=seeds, lim=limit, o=out: refused(
             *hfojax("train", "--agent", "ddpg", "--seeds", str(s), "--out", o,
-                    *sets({**TINY, **v}), limit_kib=lim, timeout=90))
+                    *TINY, *sets(v), limit_kib=lim, timeout=90))
             or (f"{o} was written" if os.path.exists(o) else None))
 
     # 2. checkpoints
@@ -134,7 +139,7 @@ def main() -> int:
     def killed_in_first_chunk():
         run = new("first_chunk")
         proc = subprocess.Popen([sys.executable, "-m", "hfojax", "train", "--agent", "ddpg",
-                                 "--out", run, *sets(TINY)], env=ENV,
+                                 "--out", run, *TINY], env=ENV,
                                 stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
         for line in proc.stdout:
             if "compiling" in line:
@@ -214,7 +219,7 @@ def main() -> int:
     def diverging():
         run = new("diverging")
         code, out, err, _ = hfojax("train", "--agent", "ce", "--out", run,
-                                   *sets({**TINY, "init_std": 1e30, "train_iters": 40}))
+                                   *TINY, *sets({"init_std": 1e30, "train_iters": 40}))
         metrics = os.path.join(run, "metrics.csv")
         rows = open(metrics).read() if os.path.exists(metrics) else ""
         if code != 3 or "non-finite" not in out + err or "nan" in rows or "Traceback" in err:
@@ -227,7 +232,7 @@ def main() -> int:
     def two_ctrl_c():
         run = new("ctrl_c")
         proc = subprocess.Popen([sys.executable, "-m", "hfojax", "train", "--agent", "ddpg",
-                                 "--out", run, *sets({**TINY, "train_iters": 10**6,
+                                 "--out", run, *TINY, *sets({"train_iters": 10**6,
                                                       "chunk_iters": 10**5})],
                                 env=ENV, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                                 text=True)

@@ -26,7 +26,7 @@ import json
 import jax
 import numpy as np
 
-from hfojax.learner.config import REWARD_BINARY
+from hfojax.env.params import REWARD_BINARY
 from hfojax.errors import RunError
 from hfojax.study.report import read_metrics
 from hfojax.runs.run import Run
@@ -48,7 +48,7 @@ def composition(run_dir: str, bands: list[int]) -> list[dict]:
     out = []
     for seed in range(run.seeds):
         replay = jax.tree.map(lambda x: x[seed], state.replay)
-        ret = run.trainer.buffer.contents(replay)["mc_return"]  # numpy, oldest first
+        ret = run.learner.buffer.contents(replay)["mc_return"]  # numpy, oldest first
         size = ret.size
         goal = ret[ret > 0]
         k = np.log(goal / c.reward_scale) / np.log(c.gamma)

@@ -21,7 +21,8 @@ import json
 import os
 
 from hfojax.study.report import LABELS, PAPER_TABLE1, read_metrics
-from hfojax.runs.files import METRIC_COLUMNS, METRICS
+from hfojax.runs.files import METRICS
+from hfojax.runs.metrics import METRIC_COLUMNS
 
 SELECTION = "select_success"
 CURVE_COLUMNS = tuple(c for c in METRIC_COLUMNS if c not in ("seed", "chunk", "iteration"))

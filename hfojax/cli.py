@@ -18,7 +18,8 @@ import json
 import os
 import sys
 
-from hfojax.learner.config import AGENTS, FIELDS, PRESETS, make_config, require_overrides
+from hfojax.learner.config import FIELDS
+from hfojax.learner.presets import AGENTS, PRESETS, make_config, require_overrides
 
 
 class CliError(Exception):
@@ -73,7 +74,7 @@ def _config_from(args):
 def _resumed_config(run_dir: str, args):
     """The config of the run in `run_dir` with this command's --set / --config changes
     (`Run` refuses all but train_iters)."""
-    from hfojax.runs.files import read_config
+    from hfojax.runs.config_record import read_config
 
     config, _, _ = read_config(run_dir)
     for flag in ("preset", "agent"):
@@ -85,7 +86,8 @@ def _resumed_config(run_dir: str, args):
 
 
 def cmd_train(args) -> int:
-    from hfojax.runs.files import holds_run, read_config
+    from hfojax.runs.config_record import read_config
+    from hfojax.runs.files import holds_run
     from hfojax.runs.run import Run
 
     if args.resume:
@@ -108,7 +110,7 @@ def cmd_train(args) -> int:
 
 
 def cmd_evaluate(args) -> int:
-    from hfojax.runs.run import evaluate_run
+    from hfojax.runs.evaluation import evaluate_run
 
     result = evaluate_run(args.run_dir, args.episodes, model=args.model)
     selected = result.get("selected_iteration")
@@ -143,7 +145,7 @@ def cmd_render(args) -> int:
 
     from hfojax.env import render
     from hfojax.runs.run import Run
-    from hfojax.learner.train import greedy_policy
+    from hfojax.learner.evaluation import greedy_policy
 
     folder = os.path.dirname(os.path.abspath(args.out))
     if not args.out.lower().endswith(".gif"):  # checked before the episodes are played
@@ -155,7 +157,7 @@ def cmd_render(args) -> int:
         raise CliError(f"--seed-index {args.seed_index} is not in [0, {run.seeds - 1}]")
     config = run.config
     actors, _, _ = run.exploiters(args.model)
-    trainer = run.trainer
+    trainer = run.learner
     actor_params = jax.tree.map(lambda x: x[args.seed_index], actors)
     policy = greedy_policy(config)
 

@@ -8,10 +8,11 @@ from pathlib import Path
 import pytest
 
 from hfojax import cli
-from hfojax.runs import files as run_files
+from hfojax.runs import config_record
 from hfojax.study.report import read_metrics
 from hfojax.runs.files import BEST, CHECKPOINT, METRICS
-from tests.scripts import load_script
+
+from experiments import exploiter_diagnosis, replay_composition, selection_curves, take_off
 from tests.tiny_runs import TINY, metrics_without_wall_time, sets
 
 
@@ -45,16 +46,16 @@ def test_resume_continues_to_the_same_numbers(trained, tmp_path, capsys):
     config_path = os.path.join(trained, "config.json")
     with open(config_path) as f:
         meta = json.load(f)
-    assert meta["platform"] == run_files.platform()
+    assert meta["platform"] == config_record.platform()
     with open(config_path, "w") as f:
         json.dump({**meta, "platform": "cpu:cpu:64 cores"}, f)
     assert cli.main(["train", "--resume", trained, "--set", "train_iters=120"]) == 0
     out = capsys.readouterr().out
-    assert f"ran on cpu:cpu:64 cores up to iteration 80; on {run_files.platform()}" in out
+    assert f"ran on cpu:cpu:64 cores up to iteration 80; on {config_record.platform()}" in out
     with open(config_path) as f:
         meta = json.load(f)
     assert meta["platform"] == "cpu:cpu:64 cores" and meta["platform_changes"] == [
-        {"iteration": 80, "platform": run_files.platform()}]
+        {"iteration": 80, "platform": config_record.platform()}]
     assert episodes_done(out) == full_episodes > 0
     assert metrics_without_wall_time(full) == metrics_without_wall_time(trained)
     with open(os.path.join(trained, METRICS)) as f:  # wall_s sums the resumed run's time
@@ -108,9 +109,8 @@ def test_evaluate_and_render(trained, tmp_path, capsys):
 
 def test_mp_dqn_run_keeps_evaluates_and_renders_its_best(tmp_path, capsys):
     out = str(tmp_path / "mp")
-    assert cli.main(["train", "--agent", "ddpg", "--seeds", "1", "--out", out,  # scripted explorer
-                     *sets({**TINY, "learner": "mp-dqn", "scripted_explorer": True,
-                            "epsilon_schedule": "paper"})]) == 0
+    assert cli.main(["train", "--agent", "ddpg", "--seeds", "1", "--out", out,
+                     *sets({**TINY, "learner": "mp-dqn", "epsilon_schedule": "paper"})]) == 0
     assert cli.main(["evaluate", out, "--episodes", "4", "--model", "best"]) == 0
     assert len(json.loads(Path(out, "evaluation_best.json").read_text())["success_rate"]) == 1
     gif = str(tmp_path / "mp.gif")
@@ -119,7 +119,7 @@ def test_mp_dqn_run_keeps_evaluates_and_renders_its_best(tmp_path, capsys):
 
 
 def test_exploiter_diagnosis_reads_a_run(trained, capsys):
-    diagnosis = load_script("experiments/exploiter_diagnosis.py")
+    diagnosis = exploiter_diagnosis
     lines = diagnosis.main([trained, "--seeds", "1", "--episodes", "4"])
     assert [line["seed"] for line in lines] == [1]
     line = json.loads(capsys.readouterr().out.strip())
@@ -140,7 +140,7 @@ def test_exploiter_diagnosis_reads_a_run(trained, capsys):
 
 
 def test_selection_curves_read_a_run(trained, tmp_path, capsys):
-    curves = load_script("experiments/selection_curves.py")
+    curves = selection_curves
     png = str(tmp_path / "curves.png")
     lines = curves.main([trained, "--last", "2", "--until", "40", "--png", png])
     assert [(line["seed"], line["curve_iterations"], line["iterations"]) for line in lines] == [
@@ -162,7 +162,7 @@ def test_selection_curves_read_a_run(trained, tmp_path, capsys):
 
 
 def test_take_off_reads_a_run(trained, capsys):
-    lines = load_script("experiments/take_off.py").main([trained, "--kicks", "1", "--until", "80"])
+    lines = take_off.main([trained, "--kicks", "1", "--until", "80"])
     assert [(line["seed"], line["iterations"], len(line["kicks"])) for line in lines] == [
         (0, 80, 2), (1, 80, 2)]
     for line in lines:  # the first chunk with a kick, or none
@@ -173,7 +173,7 @@ def test_take_off_reads_a_run(trained, capsys):
         assert line["select_collapses"] == [] or line["select_first_half_iteration"] is not None
     assert len(capsys.readouterr().out.strip().splitlines()) == 2
     # --since counts the later chunk alone; the take-off is still looked for from the start
-    after = load_script("experiments/take_off.py").main([trained, "--kicks", "1", "--since", "40",
+    after = take_off.main([trained, "--kicks", "1", "--since", "40",
                                                         "--until", "80"])
     for line, whole in zip(after, lines):
         assert len(line["kicks"]) == 1 and line["kicks"][0] == whole["kicks"][1]
@@ -181,11 +181,11 @@ def test_take_off_reads_a_run(trained, capsys):
         assert line["take_off_iteration"] == whole["take_off_iteration"]
     # an empty window says which one, without an "up to" when --until is not given
     with pytest.raises(SystemExit, match=r"no metrics rows after iteration 100000$"):
-        load_script("experiments/take_off.py").main([trained, "--since", "100000"])
+        take_off.main([trained, "--since", "100000"])
 
 
 def test_take_off_finds_the_selections_collapses():
-    collapses = load_script("experiments/take_off.py").collapses
+    collapses = take_off.collapses
     its = [1000, 2000, 3000, 4000, 5000, 6000]
     # below 0.1 before the first 0.5 is not a collapse; after it, each such chunk is
     assert collapses(its, [0.0, 0.6, 0.05, 0.9, 0.0, 0.5]) == (2000, [3000, 5000])
@@ -233,15 +233,23 @@ def test_best_model_of_a_run_without_selection_is_an_error(tmp_path, capsys):
     assert len(err.splitlines()) == 1
 
 
-def test_replay_composition_counts_a_fifo_rings_goal_episodes(tmp_path, capsys):
-    # The scripted explorer scores within a few episodes. A ring of 600 memories over 8
-    # episodes holds 75 iterations of them, each stored 151 (staging_window) late: at 320,
-    # those of iterations 95 to 169, so at most the goals of the chunks to 160 and to 240.
+def test_replay_composition_counts_a_fifo_rings_goal_episodes(tmp_path, capsys, monkeypatch):
+    # Every step plays the scripted agent (a test double for the learner's actions), which
+    # scores within a few episodes. A ring of 600 memories over 8 episodes holds 75
+    # iterations of them, each stored 151 (staging_window) late: at 320, those of
+    # iterations 95 to 169, so at most the goals of the chunks to 160 and to 240.
+    import jax.numpy as jnp
+
+    from hfojax.learner.train import Learner
+
+    monkeypatch.setattr(Learner, "_act", lambda self, state, key, it: (
+        exploiter_diagnosis.scripted_actions(self.config, state.obs),
+        jnp.ones(self.config.n_envs, bool)))
     out = str(tmp_path / "scripted")
-    cfg = {**TINY, "scripted_explorer": True, "frames_per_trial": 150, "untouched_time": 100,
-           "train_iters": 320, "chunk_iters": 80, "replay_capacity": 600}
+    cfg = {**TINY, "frames_per_trial": 150, "untouched_time": 100, "train_iters": 320,
+           "chunk_iters": 80, "replay_capacity": 600}
     assert cli.main(["train", "--agent", "ddpg", "--out", out, *sets(cfg)]) == 0
-    [line] = load_script("experiments/replay_composition.py").main([out])
+    [line] = replay_composition.main([out])
     goals = [int(r["goals"]) for r in read_metrics(out)[0]]
     assert line["window_iterations"] == 75
     assert line["goals_in_window"] == goals[1] + goals[2]
@@ -249,7 +257,7 @@ def test_replay_composition_counts_a_fifo_rings_goal_episodes(tmp_path, capsys):
 
 
 def test_replay_composition_reads_a_runs_checkpoint(trained, capsys):
-    script = load_script("experiments/replay_composition.py")
+    script = replay_composition
     lines = script.main([trained, "--bands", "30", "60"])
     assert [line["seed"] for line in lines] == [0, 1]
     for line in lines:

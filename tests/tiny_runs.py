@@ -3,11 +3,11 @@
 import json
 import os
 
+from hfojax.learner.presets import PRESETS
 from hfojax.runs.files import METRICS
 
-TINY = {"n_envs": 8, "hidden": [16], "predictor_hidden": [16], "batch_size": 16,
-        "replay_capacity": 2000, "frames_per_trial": 30, "untouched_time": 20,
-        "warmup_iters": 40, "updates_per_iter": 1, "train_iters": 80, "chunk_iters": 40}
+# The `tiny` preset as `quick` overrides: the tests pass them with --preset quick.
+TINY = {k: v for k, v in PRESETS["tiny"].items() if PRESETS["quick"].get(k) != v}
 
 
 def sets(values):

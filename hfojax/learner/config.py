@@ -5,12 +5,14 @@ Stone 2016 (parametrised-action DDPG), [F] the prototype's findings (a first
 implementation's learner for 2 cores), [Q] chosen here to fit a 2-core CPU.
 `docs/ALGORITHM.md` says where [P] and [R] differ.
 
-Agents are configs, not code paths (`AGENTS`): DDPG, DDPG + CE, DDPG + CE +
-RMR, and DDPG with the hand-crafted reward differ only in fields. Presets
-(`PRESETS`): `paper` (the paper's text), `reference` (the authors' code),
-`quick` (the mechanism in an hour on 2 cores) and `long` (the paper's result
-in an afternoon), all on the same task and rules. Build one with
-`make_config(preset, agent, **overrides)`; it is validated.
+A Config checks its fields when made (an `InputError` naming the bad one).
+The agents and presets are `hfojax.learner.presets`, which builds a config
+with `make_config(preset, agent, **overrides)`; `from_dict` reads one back
+from a run directory's config.json.
+
+Switches no preset or agent set were removed after commit 88319a0 (`REMOVED`:
+each with the value that left it off); check out that commit to reproduce a
+run made with one of them on.
 """
 
 from __future__ import annotations
@@ -21,22 +23,27 @@ import math
 from typing import Any
 
 from hfojax.env import features
-from hfojax.errors import InputError
+from hfojax.errors import INT32_MAX, InputError
 from hfojax.env.params import REWARD_BINARY, REWARD_HAND_CRAFTED
 
 EPSILON_SCHEDULES = ("paper", "reference", "linear")
 NOVELTIES = ("forward", "rnd", "icm")
 NOVELTY_FEATURES = tuple(features.NOVELTY_UNSCORED)
 LEARNERS = ("p-ddpg", "mp-dqn")
-EXPLORER_CHOICES = ("step", "episode")
+REMOVED_AFTER = "88319a0"
+# The fields removed after commit REMOVED_AFTER, each at its default then (which kept it off).
+REMOVED = {"scripted_explorer": False, "twin_critics": False, "return_bound": False,
+           "predictor_updates": 1, "explorer_choice": "step", "explorer_episodic": True}
+
+
 @dataclasses.dataclass(frozen=True)
 class Config:
     """Every hyperparameter of a run, in groups; each field's source in brackets."""
 
     preset: str = "quick"
-    """The preset it was made from (`PRESETS`)."""
+    """The preset it was made from (`presets.PRESETS`): a label."""
     agent: str = "ce-rmr"
-    """The agent (`AGENTS`): which of the fields below it sets."""
+    """The agent (`presets.AGENTS`): which of the fields below it sets."""
 
     # --- the agent: which parts of the learning system it has (`AGENTS`) ---
     curiosity: bool = True
@@ -127,8 +134,6 @@ class Config:
     """[R] Its floor."""
     intrinsic_fresh: bool = False
     """[R] false: the intrinsic reward stored at collection; true: recomputed when sampled."""
-    explorer_episodic: bool = True
-    """[P][R] Episode ends stop the intrinsic return; false: non-episodic (Burda et al. 2018)."""
 
     # --- replay ---
     replay_capacity: int = 500_000
@@ -153,25 +158,15 @@ class Config:
     """[R] Greedy episodes per seed after each chunk that keep the best exploiter; 0: off."""
 
     # --- extensions: not in the paper (RESULTS.md says what each was for) ---
-    scripted_explorer: bool = False
-    """Without curiosity: the explorer's steps play the scripted agent (`hfojax.env.scripted`)."""
-    twin_critics: bool = False
-    """Clipped double Q for both DDPGs (Fujimoto et al. 2018)."""
     advantage_alpha: float = 0.0
     """Advantage learning for the exploiter's critic (Bellemare et al. 2016); 0: off."""
-    return_bound: bool = False
-    """The exploiter's target at least a scoring memory's return (He et al. 2017)."""
     positive_fraction: float = 0.0
     """This share of the exploiter's batch from memories of episodes that scored (positive
     Monte Carlo return, `replay.sample_positive`); 0: off."""
     positive_tries: int = 1024
     """Uniform draws tried for each such memory."""
-    predictor_updates: int = 1
-    """Predictor Adam steps per update round, the others on batches of their own."""
     explorer_extrinsic: float = 0.0
     """The explorer is also paid this times the extrinsic reward; 0: off."""
-    explorer_choice: str = "step"
-    """[P] 'step': who acts is drawn per step; 'episode': once per episode."""
 
     def __post_init__(self):
         _check(self)  # a bad field is an InputError naming it, however the Config is made
@@ -195,95 +190,10 @@ class Config:
         return self.updates_per_iter / (self.n_envs * self.update_every)
 
 
-AGENTS: dict[str, dict[str, Any]] = {
-    "ddpg": dict(curiosity=False, rmr=False, reward_kind=REWARD_BINARY,
-                 epsilon_schedule="linear"),
-    "ce": dict(curiosity=True, rmr=False, reward_kind=REWARD_BINARY),
-    "ce-rmr": dict(curiosity=True, rmr=True, reward_kind=REWARD_BINARY),
-    # Not in the paper: CE + RMR with RND's novelty of the next state (its future work).
-    "ce-rnd-rmr": dict(curiosity=True, rmr=True, reward_kind=REWARD_BINARY, novelty="rnd",
-                       novelty_features="all"),
-    "ddpg-shaped": dict(curiosity=False, rmr=False, reward_kind=REWARD_HAND_CRAFTED,
-                        epsilon_schedule="linear"),
-}
-
-PRESETS: dict[str, dict[str, Any]] = {
-    # The paper's text: its networks and settings; 64 parallel episodes so a GPU is busy.
-    "paper": dict(n_envs=64, updates_per_iter=64, epsilon_schedule="paper", predict_delta=False),
-    # The authors' code: one episode at a time, 0.1 updates per step, batch 256, and the
-    # best of 200 greedy episodes after every chunk of 50,000 steps (about 500 episodes).
-    "reference": dict(
-        n_envs=1, updates_per_iter=1, update_every=10, batch_size=256, replay_capacity=1_000_000,
-        tau=1e-4, adam_b1=0.9, reward_scale=1.0, epsilon_schedule="reference",
-        train_iters=5_000_000, chunk_iters=50_000, select_episodes=200, predict_delta=False),
-    # 2 cores in an hour: the mechanism, plain DDPG never scoring where CE's explorer does.
-    # The prototype's learner [F] (128 episodes in parallel, 4 updates of batch 128 per
-    # iteration) at 128-128, with the exploiter that learns from the explorer's goals (a Q
-    # per kind, advantage learning, the paper's s' target, the explorer paid for goals, a
-    # quarter of each exploiter batch from goal episodes), the curiosity error over what a
-    # turn does not change, and the reference code's selection after every chunk.
-    "quick": dict(
-        n_envs=128, normalized_actions=True, hidden=(128, 128), predictor_hidden=(128, 128),
-        init_std=0.0, lr_actor=1e-4, lr_critic=1e-3, tau=5e-3, batch_size=128,
-        replay_capacity=500_000, updates_per_iter=4, warmup_iters=600, epsilon_schedule="paper",
-        epsilon_factor=0.995, explorer_random_rate=1e-4, novelty_features="unturned",
-        learner="mp-dqn", advantage_alpha=0.9, explorer_extrinsic=10.0, predict_delta=False,
-        positive_fraction=0.25, train_iters=15_000, chunk_iters=1_000, eval_episodes=1000,
-        select_episodes=200),
-}
-# 2 cores in an afternoon: the paper's result, the same learner as `quick` trained longer.
-PRESETS["long"] = {**PRESETS["quick"], "train_iters": 40_000}
-
-# Why each preset's field departs from the paper (`departures`), with the section of
-# RESULTS.md that measured it.
-DEPARTURE_REASONS = {
-    "n_envs": "the prototype's learner for 2 cores ([F]): 128 episodes in parallel",
-    "updates_per_iter": "1 update per 32 transitions ([F]); 1 per 256 learnt nothing "
-                        "(RESULTS.md, \"Why this preset: the update-to-data ratio\")",
-    "batch_size": "the prototype's learner ([F])",
-    "normalized_actions": "the actor works in [-1, 1] units, its critic's inputs of one scale",
-    "hidden": "learns as the prototype's 256-256 did at a third of the cost "
-              "(RESULTS.md, \"The networks: 128-128\")",
-    "predictor_hidden": "keeps the curiosity's cost down ([Q])",
-    "init_std": "the prototype's learner ([F])",
-    "lr_actor": "the prototype's learner ([F])",
-    "tau": "the prototype's learner ([F])",
-    "warmup_iters": "600 iterations of 128 episodes, where the reference code waits 1,000 steps",
-    "epsilon_factor": "the paper names no value; 0.995 per goal ([Q])",
-    "explorer_random_rate": "the explorer's random share falls in the shorter run ([Q])",
-    "novelty_features": "with all features no explorer scores within the preset: a turn pays "
-                        "the explorer most (RESULTS.md, \"Why Curious Exploration does not "
-                        "take off on all features\"); the paper's: --set novelty_features=all",
-    "train_iters": "sized to the preset's time on 2 cores (RESULTS.md, \"The studies\")",
-    "chunk_iters": "metrics, checkpoints and the selection every 1,000 iterations",
-    "select_episodes": "the reference code's selection of the best exploiter",
-    "learner": "a Q per kind (MP-DQN): the explorer takes off sooner (RESULTS.md, \"What the "
-               "exploiter needs to learn from goals\")",
-    "advantage_alpha": "advantage learning: the exploiter learns from the goals it is shown "
-                       "(RESULTS.md, \"What the exploiter needs to learn from goals\")",
-    "explorer_extrinsic": "a goal, which ends the explorer's stream of curiosity, pays it "
-                          "(RESULTS.md, \"What the exploiter needs to learn from goals\")",
-    "positive_fraction": "goals in every exploiter batch: 4 of 4 seeds learnt by 40,000 "
-                         "iterations where 1 of 4 did without (RESULTS.md, \"What the "
-                         "exploiter needs to learn from goals\")",
-}
-
-
 # Fields only an agent with Curious Exploration reads (the explorer and the predictor).
 CURIOSITY_FIELDS = ("predictor_hidden", "predict_delta", "novelty", "novelty_features",
-                    "predictor_lr", "predictor_updates", "explorer_random", "explorer_random_rate",
-                    "explorer_random_floor", "intrinsic_fresh", "explorer_episodic",
-                    "explorer_extrinsic", "explorer_choice")
-
-
-def departures(config: Config) -> list[tuple[str, Any, Any, str]]:
-    """(field, this config's value, the paper's, why) for each field the agent reads where
-    `config` departs from the paper preset's config for the same agent."""
-    paper = dataclasses.asdict(make_config("paper", config.agent))
-    mine = dataclasses.asdict(config)
-    unread = ("preset", "agent") + (() if config.curiosity else CURIOSITY_FIELDS)
-    return [(name, mine[name], paper[name], DEPARTURE_REASONS.get(name, "an override"))
-            for name in FIELDS if name not in unread and mine[name] != paper[name]]
+                    "predictor_lr", "explorer_random", "explorer_random_rate",
+                    "explorer_random_floor", "intrinsic_fresh", "explorer_extrinsic")
 
 
 def _is_number(v: Any) -> bool:
@@ -297,18 +207,14 @@ def _is_int(v: Any) -> bool:
 
 
 def _check(cfg: Config) -> Config:
-    from hfojax.errors import INT32_MAX
-
     def fail(name, allowed):
         raise InputError(f"Config.{name} = {getattr(cfg, name)!r}: {allowed}")
 
-    if cfg.agent not in AGENTS:
-        fail("agent", f"must be one of {sorted(AGENTS)}")
-    if cfg.preset not in PRESETS:
-        fail("preset", f"must be one of {sorted(PRESETS)}")
+    for name in ("preset", "agent"):
+        if not isinstance(getattr(cfg, name), str):
+            fail(name, "must be a string")
     for name, allowed in (("novelty", NOVELTIES), ("novelty_features", NOVELTY_FEATURES),
-                          ("learner", LEARNERS), ("explorer_choice", EXPLORER_CHOICES),
-                          ("epsilon_schedule", EPSILON_SCHEDULES)):
+                          ("learner", LEARNERS), ("epsilon_schedule", EPSILON_SCHEDULES)):
         if getattr(cfg, name) not in allowed:
             fail(name, f"must be one of {list(allowed)}")
     if cfg.novelty_features != "all" and cfg.novelty != "forward":
@@ -325,7 +231,7 @@ def _check(cfg: Config) -> Config:
     ranges = {"frames_per_trial": (1, 2**15 - 1), "replay_capacity": (1, INT32_MAX // 3)}
     ranges.update({name: (1, INT32_MAX) for name in (
         "n_envs", "batch_size", "update_every", "train_iters", "chunk_iters", "untouched_time",
-        "epsilon_anneal_updates", "predictor_updates", "positive_tries")})
+        "epsilon_anneal_updates", "positive_tries")})
     ranges.update({name: (0, INT32_MAX) for name in ("updates_per_iter", "warmup_iters")})
     for name, (low, high) in ranges.items():
         v = getattr(cfg, name)
@@ -383,16 +289,12 @@ def _check(cfg: Config) -> Config:
         if not isinstance(v, tuple) or not v or not all(_is_int(h) and 1 <= h <= INT32_MAX
                                                         for h in v):
             fail(name, f"must be a non-empty tuple of positive integers (each <= {INT32_MAX})")
-    if cfg.scripted_explorer and (cfg.curiosity or cfg.n_kinds != 3):
-        fail("scripted_explorer", "needs curiosity = false (the explorer is the scripted "
-                                  "agent) and n_kinds = 3 (its actions)")
     if cfg.batch_size > cfg.replay_capacity:
         fail("batch_size", f"must be <= replay_capacity ({cfg.replay_capacity})")
     if cfg.n_envs > cfg.replay_capacity:
         fail("n_envs", f"must be <= replay_capacity ({cfg.replay_capacity})")
-    for name in ("curiosity", "rmr", "scripted_explorer", "noise", "terminal_on_timeout",
-                 "predict_delta", "normalized_actions", "explorer_random", "intrinsic_fresh",
-                 "explorer_episodic", "twin_critics", "return_bound"):
+    for name in ("curiosity", "rmr", "noise", "terminal_on_timeout", "predict_delta",
+                 "normalized_actions", "explorer_random", "intrinsic_fresh"):
         if not isinstance(getattr(cfg, name), bool):
             fail(name, "must be true or false")
     return cfg
@@ -401,46 +303,28 @@ def _check(cfg: Config) -> Config:
 FIELDS = {f.name: f for f in dataclasses.fields(Config)}
 
 
-def require_overrides(overrides: dict[str, Any]) -> dict[str, Any]:
-    """`overrides` if it leaves out preset and agent, which are chosen on their own (as
-    `make_config`'s arguments), else an InputError naming the field."""
-    for name in ("preset", "agent"):
-        if name in overrides:
-            raise InputError(f"{name} is chosen on its own (--{name}), not as a Config "
-                             f"override (--set, --config)")
-    return overrides
-
-
-def make_config(preset: str = "quick", agent: str = "ce-rmr", **overrides: Any) -> Config:
-    """The preset's config for an agent, with overrides; raises InputError naming a bad field."""
-    if preset not in PRESETS:
-        raise InputError(f"unknown preset {preset!r}: choose one of {sorted(PRESETS)}")
-    if agent not in AGENTS:
-        raise InputError(f"unknown agent {agent!r}: choose one of {sorted(AGENTS)}")
-    unknown = sorted(set(overrides) - set(FIELDS))
+def build(values: dict[str, Any]) -> Config:
+    """The Config of `values` (JSON's lists read as tuples); InputError on a field
+    Config lacks."""
+    unknown = sorted(set(values) - set(FIELDS))
     if unknown:
         raise InputError(f"unknown Config field(s): {', '.join(unknown)}")
-    values = {**PRESETS[preset], **AGENTS[agent], **overrides, "preset": preset, "agent": agent}
-    for name in ("hidden", "predictor_hidden"):
-        if isinstance(values.get(name), list):
-            values[name] = tuple(values[name])
-    return Config(**values)
-
-
-def for_agent(config: Config, agent: str) -> Config:
-    """`config` for another agent: its preset and fields, but those the agent sets
-    (`AGENTS`), e.g. DDPG + CE of a DDPG + CE + RMR run's config."""
-    values = {k: v for k, v in dataclasses.asdict(config).items()
-              if k not in ("preset", "agent", *AGENTS.get(agent, {}))}
-    return make_config(config.preset, agent, **values)  # refuses an unknown agent
+    return Config(**{k: tuple(v) if isinstance(v, list) and k in ("hidden", "predictor_hidden")
+                     else v for k, v in values.items()})
 
 
 def from_dict(values: dict[str, Any]) -> Config:
     """A config from `to_json`'s dict (e.g. a run directory's config.json), validated.
 
     A field the dict lacks (a run made before the field existed) takes Config's
-    default, not the preset's: the defaults keep the behaviour of older runs.
+    default: the defaults keep the behaviour of older runs. A removed field
+    (`REMOVED`) at the value that left it off is dropped; at any other value it is
+    an InputError, as this code no longer reproduces that run.
     """
-    values = {**{k: f.default for k, f in FIELDS.items() if k not in values}, **values}
-    preset, agent = values.pop("preset", "quick"), values.pop("agent", "ce-rmr")
-    return make_config(preset, agent, **values)
+    values = dict(values)
+    for name, off in REMOVED.items():
+        value = values.pop(name, off)
+        if type(value) is not type(off) or value != off:
+            raise InputError(f"Config.{name} = {value!r}: removed after commit {REMOVED_AFTER} "
+                             f"(check out {REMOVED_AFTER} to reproduce this run)")
+    return build(values)

@@ -45,16 +45,9 @@ class DDPGHyper:
     tau: soft target-update rate (Hausknecht 1e-3; reference code 1e-4).
     gamma: discount (0.99).
     beta: Monte Carlo weight of the mixed target (0.2).
-    twin_critics: not in the paper: clipped double Q (Fujimoto et al. 2018, TD3,
-      sec. 4.1): two critics regress one target built from the smaller of the
-      two target critics' Q'(s', mu'(s')); the actor ascends the first critic.
     advantage_alpha: not in the paper: advantage learning (Bellemare et al. 2016, "Increasing
       the action gap", eq. 5), y - alpha (V'(s) - Q'(s, a)) with V'(s) = Q'(s, mu'(s)); it
       widens the gap between the greedy action and the others by 1 / (1 - alpha). 0: off.
-    return_bound: not in the paper: where a memory's Monte Carlo return is positive, the
-      target is at least that return, y = max(y, R), as that action's return was seen
-      (lower-bound Q learning: He et al. 2017, "optimality tightening"; Oh et al. 2018,
-      self-imitation learning, eq. 1). Where R = 0, as before any goal, nothing changes.
     """
 
     lr_actor: float = 1e-3
@@ -65,9 +58,7 @@ class DDPGHyper:
     tau: float = 1e-3
     gamma: float = 0.99
     beta: float = 0.2
-    twin_critics: bool = False
     advantage_alpha: float = 0.0
-    return_bound: bool = False
 
 
 @flax.struct.dataclass
@@ -111,11 +102,7 @@ def init(
     obs = jnp.zeros((1, state_dim), jnp.float32)
     action = jnp.zeros((1, action_dim), jnp.float32)
     actor_params = actor.init(k_actor, obs)
-    if hyper.twin_critics:
-        critic_params = jax.vmap(lambda k: critic.init(k, obs, action))(
-            jax.random.split(k_critic, 2))
-    else:
-        critic_params = critic.init(k_critic, obs, action)
+    critic_params = critic.init(k_critic, obs, action)
     actor_tx, critic_tx = make_optimizers(hyper)
     return AgentState(
         actor_params=actor_params,
@@ -164,31 +151,16 @@ def mixed_target(
     return beta * mc_return + (1.0 - beta) * td
 
 
-def critic_values(
-    critic: nn.Module, critic_params: Any, obs: chex.Array, action: chex.Array, twin: bool
-) -> chex.Array:
-    """Q(s, a) of every critic, [C, B]: C = 2 with twin critics (params stacked), else 1."""
-    if twin:
-        return jax.vmap(lambda p: critic.apply(p, obs, action))(critic_params)
-    return critic.apply(critic_params, obs, action)[None]
-
-
-def first_critic(critic_params: Any, twin: bool) -> Any:
-    """The critic the actor ascends: the first of the twins (TD3), or the only one."""
-    return jax.tree.map(lambda p: p[0], critic_params) if twin else critic_params
-
-
 def multi_pass(critic: nn.Module) -> bool:
     """Whether ``critic`` is MP-DQN's (a Q per kind) rather than P-DDPG's."""
     return isinstance(critic, networks.MultiPassCritic)
 
 
-def policy_params(state: AgentState, *, critic: nn.Module, hyper: DDPGHyper) -> Any:
+def policy_params(state: AgentState, *, critic: nn.Module) -> Any:
     """What the greedy policy reads: the actor's parameters; with MP-DQN also the
-    (first) critic's, which picks the kind."""
+    critic's, which picks the kind."""
     if multi_pass(critic):
-        return {"actor": state.actor_params,
-                "critic": first_critic(state.critic_params, hyper.twin_critics)}
+        return {"actor": state.actor_params, "critic": state.critic_params}
     return state.actor_params
 
 
@@ -222,13 +194,12 @@ def critic_step(
     critic: nn.Module,
     hyper: DDPGHyper,
 ) -> tuple[AgentState, dict[str, chex.Array]]:
-    """One Adam step of the critic on mean_B (Q(s, a) - y)^2 (summed over twins).
+    """One Adam step of the critic on mean_B (Q(s, a) - y)^2.
 
     y is the mixed target (Hausknecht & Stone 2016b) with Q'(s', mu'(s'))
-    from the target actor and target critic (twins: the smaller of the two;
-    MP-DQN: max_k Q'_k(s', x'(s')), Bester et al. 2019), less
-    alpha (V'(s) - Q'(s, a)) with ``hyper.advantage_alpha`` (Bellemare et al. 2016),
-    and with ``hyper.return_bound`` at least R where R > 0 (He et al. 2017).
+    from the target actor and target critic (MP-DQN: max_k Q'_k(s', x'(s')),
+    Bester et al. 2019), less alpha (V'(s) - Q'(s, a)) with
+    ``hyper.advantage_alpha`` (Bellemare et al. 2016).
     ``batch``: ``obs`` [B, S], ``action`` [B, A], ``next_obs`` [B, S],
     ``terminal`` [B] float (1 = do not bootstrap); ``reward`` and
     ``mc_return`` [B].
@@ -242,33 +213,29 @@ def critic_step(
     chex.assert_equal_shape([terminal, reward, mc_return])
     chex.assert_type([terminal, reward, mc_return], float)
 
-    twin = hyper.twin_critics
     target = state.replace(actor_params=state.target_actor_params,
                            critic_params=state.target_critic_params)
-    target_policy = policy_params(target, critic=critic, hyper=hyper)
+    target_policy = policy_params(target, critic=critic)
 
-    def target_q(o, a):  # Q'(o, a), the smaller of the twins
-        return jnp.min(critic_values(critic, state.target_critic_params, o, a, twin), axis=0)
+    def target_q(o, a):  # Q'(o, a)
+        return critic.apply(state.target_critic_params, o, a)
 
     alpha = hyper.advantage_alpha
     # V'(s') for the bootstrap; with advantage learning V'(s) too, in the same pass.
     at = jnp.concatenate([next_obs, obs]) if alpha > 0.0 else next_obs
-    if multi_pass(critic) and not twin:
-        # max_k Q'_k: the passes that pick the greedy kind give its value (twins need
-        # the other critic's value at that kind, the pass below).
+    if multi_pass(critic):
+        # max_k Q'_k: the passes that pick the greedy kind give its value.
         value = jnp.max(kind_values(target_policy, at, actor=actor, critic=critic)[1], axis=-1)
     else:
         value = target_q(at, policy(target_policy, at, actor=actor, critic=critic))
     y = mixed_target(reward, mc_return, terminal, value[:obs.shape[0]], hyper.gamma, hyper.beta)
     if alpha > 0.0:
         y = y - alpha * (value[obs.shape[0]:] - target_q(obs, action))
-    if hyper.return_bound:
-        y = jnp.where(mc_return > 0.0, jnp.maximum(y, mc_return), y)
     y = jax.lax.stop_gradient(y)
 
     def loss_fn(params):
-        q = critic_values(critic, params, obs, action, twin)
-        return jnp.mean(jnp.sum(jnp.square(q - y), axis=0)), q[0]
+        q = critic.apply(params, obs, action)
+        return jnp.mean(jnp.square(q - y)), q
 
     (loss, q), grads = jax.value_and_grad(loss_fn, has_aux=True)(state.critic_params)
     _, critic_tx = make_optimizers(hyper)
@@ -309,7 +276,7 @@ def actor_step(
     """
     chex.assert_rank(obs, 2)
     a, actor_pullback = jax.vjp(lambda p: actor.apply(p, obs), state.actor_params)
-    critic_params = first_critic(state.critic_params, hyper.twin_critics)
+    critic_params = state.critic_params
     if multi_pass(critic):
         n_kinds = critic.n_kinds
         q, critic_pullback = jax.vjp(lambda x: jnp.sum(
@@ -359,7 +326,7 @@ def update(
     ``reward``/``mc_return`` are separate from ``batch`` so one update serves
     the exploiter (extrinsic reward) and the CE explorer (intrinsic reward).
     Metrics (scalars): critic_loss (before the step), q (mean Q(s, a) of the
-    first critic on the batch actions), actor_loss (-mean Q(s, mu(s)); MP-DQN:
+    critic on the batch actions), actor_loss (-mean Q(s, mu(s)); MP-DQN:
     -mean sum_k Q_k; before the actor step), critic/actor_grad_norm (before
     clipping), finite (all of these finite).
     """

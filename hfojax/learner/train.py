@@ -6,11 +6,9 @@
 
 One iteration (`Learner.iteration`), read top to bottom:
 1. act: per environment, the explorer with probability epsilon (always during
-   warm-up), else the exploiter's argmax action [P], drawn every step, or with
-   `explorer_choice="episode"` (not in the paper) once at each episode's start;
-   without Curious Exploration the "explorer" is a uniformly random action (epsilon-greedy [H]),
-   or, with `scripted_explorer` (a diagnosis, not in the paper), the scripted
-   agent; the CE explorer itself plays random with probability
+   warm-up), else the exploiter's greedy action [P], drawn every step; without
+   Curious Exploration the "explorer" is a uniformly random action
+   (epsilon-greedy [H]); the CE explorer itself plays random with probability
    max(floor, 1 - rate * calls) [R];
 2. step every environment (auto-reset inside `HFOEnv.step`);
 3. intrinsic reward = the predictor's error on the new transition [R];
@@ -18,25 +16,21 @@ One iteration (`Learner.iteration`), read top to bottom:
    Monte Carlo returns (`hfojax.learner.staging`) and enters the replay (FIFO or RMR);
 5. anneal epsilon;
 6. `updates_per_iter` rounds of exploiter DDPG, explorer DDPG and predictor
-   updates on replay batches (and `predictor_updates - 1` more predictor steps
-   per round, not in the paper), every `update_every` iterations once learning
-   has started (after `warmup_iters`, and once the replay holds a batch). The
-   explorer learns the intrinsic return of its episode [P][R], or, with
-   `explorer_episodic=False`, a non-episodic one that bootstraps through
-   episode ends (Burda et al. 2018, sec. 2.3): a goal then no longer ends the
-   explorer's stream of curiosity reward. With `positive_fraction` (not in the
-   paper) part of the exploiter's batch comes from memories of positive return.
+   updates on replay batches, every `update_every` iterations once learning has
+   started (after `warmup_iters`, and once the replay holds a batch). The
+   explorer learns the intrinsic return of its episode [P][R]. With
+   `positive_fraction` (not in the paper) part of the exploiter's batch comes
+   from memories of positive return.
 
 Conditions 4 and 6 depend only on the iteration number, which is the same for
 every seed, so they stay real branches under `jax.vmap` (no copy of the replay).
-Metrics come back stacked over iterations; `Learner.chunk` runs a fixed number
-of iterations so a host loop can write them between compiled chunks.
+Metrics come back stacked over iterations; `Learner.run` runs a given number of
+iterations, so a host loop can write them between compiled chunks.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import functools
 import math
 from functools import partial
 from typing import Any, NamedTuple
@@ -46,13 +40,12 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
-from hfojax.env import actions, features, scripted
+from hfojax.env import actions, features
 from hfojax.learner import curiosity, ddpg, networks, replay, schedules, staging
 from hfojax.learner.config import Config
 from hfojax.env.environment import EnvState, HFOEnv
 from hfojax.env.params import EnvParams, make_params
 from hfojax.env.referee import GOAL, IN_GAME, OUT_OF_BOUNDS, OUT_OF_TIME
-from hfojax.env.rollout import make_episodes, summary
 
 
 @struct.dataclass
@@ -66,9 +59,6 @@ class TrainingState:
     obs: jax.Array  # [n_envs, 59]
     epsilon: jax.Array
     explorer_calls: jax.Array  # int32
-    # [n_envs] bool: the explorer played the last step; with explorer_choice "episode" it
-    # plays the episode under way (a step's draw is a fair start for an episode's)
-    explorer_acts: jax.Array
     n_updates: jax.Array  # int32
     key: jax.Array
 
@@ -84,14 +74,6 @@ def to_env_action(config: Config, flat):
     """The environment's flat action from the learner's (denormalised if normalised)."""
     if config.normalized_actions:
         return actions.denormalize(flat, config.n_kinds, config.dash_power_min)
-    return flat
-
-
-def scripted_actions(config: Config, obs):
-    """The scripted agent's flat actions [B, A] for obs [B, 59], in the learner's units."""
-    flat = jax.vmap(lambda o: scripted.policy(None, None, o))(obs)
-    if config.normalized_actions:
-        return actions.normalize(flat, config.n_kinds, config.dash_power_min)
     return flat
 
 
@@ -149,18 +131,15 @@ class Learner:
                                self.window + math.ceil(c.batch_size / c.n_envs))
         self._agent_update = partial(ddpg.update, actor=self.nets.actor, critic=self.nets.critic,
                                      hyper=self.hyper)
-        # Advantage learning and the return bound are the exploiter's. A non-episodic
-        # intrinsic return runs across episodes, so it has no Monte Carlo return to mix in:
-        # that explorer's target is pure TD.
+        # Advantage learning (Bellemare et al. 2016) is the exploiter's alone.
         self._explorer_update = partial(self._agent_update, hyper=dataclasses.replace(
-            self.hyper, advantage_alpha=0.0, return_bound=False,
-            beta=self.hyper.beta if c.explorer_episodic else 0.0))
+            self.hyper, advantage_alpha=0.0))
         self._predictor_update = partial(curiosity.predictor_update, predictor=self.nets.predictor,
                                          hyper=self.pred_hyper)
 
     def policy_params(self, agent: ddpg.AgentState):
         """The parameters `greedy` reads (`ddpg.policy_params`)."""
-        return ddpg.policy_params(agent, critic=self.nets.critic, hyper=self.hyper)
+        return ddpg.policy_params(agent, critic=self.nets.critic)
 
     def greedy(self, params, obs):
         """Greedy flat actions [B, A] of obs [B, 59], in the learner's units."""
@@ -191,15 +170,11 @@ class Learner:
             replay=self.buffer.init(item),
             staging=staging.init(example, c.n_envs, self.window),
             env_state=env_state, obs=obs, epsilon=jnp.float32(c.epsilon_start),
-            explorer_calls=jnp.int32(0),
-            explorer_acts=jax.random.uniform(jax.random.fold_in(k_run, 1), (c.n_envs,))
-            < c.epsilon_start,
-            n_updates=jnp.int32(0), key=k_run)
+            explorer_calls=jnp.int32(0), n_updates=jnp.int32(0), key=k_run)
 
     # --- one iteration -----------------------------------------------------
     def _act(self, state: TrainingState, key, it):
-        """Behaviour actions [n_envs, A], where the explorer acts [n_envs], and this step's
-        U(0, 1) draws of who acts (per episode: the draws for the episodes that start next)."""
+        """Behaviour actions [n_envs, A] and where the explorer acts [n_envs]."""
         c = self.config
         k_explore, k_rand, k_random_explorer = jax.random.split(key, 3)
         n = c.n_envs
@@ -213,18 +188,12 @@ class Learner:
                     state.explorer_calls, c.explorer_random_rate, c.explorer_random_floor)
                 plays_random = jax.random.uniform(k_random_explorer, (n,)) < p_random
                 explore = jnp.where(plays_random[:, None], random_flat, explore)
-        elif c.scripted_explorer:
-            explore = scripted_actions(c, state.obs)
         else:
             explore = random_flat
         warmup = it < self.learn_start
-        draws = jax.random.uniform(k_explore, (n,))
-        if c.explorer_choice == "episode":
-            use_explorer = state.explorer_acts | warmup
-        else:
-            use_explorer = draws < jnp.where(warmup, 1.0, state.epsilon)
+        use_explorer = jax.random.uniform(k_explore, (n,)) < jnp.where(warmup, 1.0, state.epsilon)
         flat = jnp.where(use_explorer[:, None], explore, exploit)
-        return flat, use_explorer, draws
+        return flat, use_explorer
 
     def _anneal(self, state: TrainingState, n_rewarded, n_updates):
         c = self.config
@@ -258,16 +227,10 @@ class Learner:
             if c.explorer_extrinsic:  # both returns are over the same episode, at one gamma
                 intrinsic = intrinsic + c.explorer_extrinsic * batch["reward"]
                 mc_return_int = mc_return_int + c.explorer_extrinsic * batch["mc_return"]
-            explorer_batch = batch if c.explorer_episodic else {
-                **batch, "terminal": jnp.zeros_like(batch["terminal"])}
-            explorer, me = self._explorer_update(explorer, explorer_batch, intrinsic,
-                                                 mc_return_int, self.lo, self.hi)
+            explorer, me = self._explorer_update(explorer, batch, intrinsic, mc_return_int,
+                                                 self.lo, self.hi)
             predictor, pred_loss = self._predictor_update(predictor, batch, batch["reward"])
             finite = m["finite"] & me["finite"] & jnp.isfinite(pred_loss)
-            if c.predictor_updates > 1:
-                predictor, more_losses = self._more_predictor_updates(predictor, replay_state,
-                                                                      key)
-                finite = finite & jnp.all(jnp.isfinite(more_losses))
             metrics.update(explorer_critic_loss=me["critic_loss"],
                            explorer_actor_loss=me["actor_loss"], predictor_loss=pred_loss,
                            finite=finite)
@@ -283,16 +246,6 @@ class Learner:
                                                  self.config.positive_tries)
         head = select_rows(found, positive, jax.tree.map(lambda b: b[:n], batch))
         return jax.tree.map(lambda b, h: b.at[:n].set(h), batch, head)
-
-    def _more_predictor_updates(self, predictor, replay_state, key):
-        """`predictor_updates - 1` more predictor steps, each on a fresh replay batch, and
-        their losses; the keys fold from the round's, so its DDPG batch is the one it would
-        draw without."""
-        def step(predictor, k):
-            batch = self.buffer.sample(replay_state, k, self.config.batch_size)
-            return self._predictor_update(predictor, batch, batch["reward"])
-        keys = jax.random.split(jax.random.fold_in(key, 1), self.config.predictor_updates - 1)
-        return jax.lax.scan(step, predictor, keys)
 
     def _updates(self, agents, key):
         """`updates_per_iter` update rounds; `agents` = (exploiter, explorer, predictor, replay)."""
@@ -311,7 +264,7 @@ class Learner:
         c = self.config
         key, k_act, k_env, k_replay, k_update = jax.random.split(state.key, 5)
 
-        flat, use_explorer, draws = self._act(state, k_act, it)
+        flat, use_explorer = self._act(state, k_act, it)
         obs, env_state, reward, terminated, truncated, info = jax.vmap(
             self.env.step, in_axes=(0, 0, 0, None))(
             jax.random.split(k_env, c.n_envs), state.env_state, to_env_action(c, flat),
@@ -345,15 +298,11 @@ class Learner:
         n_updates = state.n_updates + jnp.where(learning, c.updates_per_iter, 0).astype(jnp.int32)
         n_rewarded = jnp.sum(reward > 0.0)
         epsilon = self._anneal(state, n_rewarded, n_updates)
-        explorer_acts = use_explorer
-        if c.explorer_choice == "episode":  # the next episode's actor, at the new epsilon
-            explorer_acts = jnp.where(done, draws < epsilon, state.explorer_acts)
 
         new_state = state.replace(
             replay=replay_state, exploiter=exploiter, explorer=explorer, predictor=predictor,
             staging=staged, env_state=env_state, obs=obs, epsilon=epsilon.astype(jnp.float32),
             explorer_calls=state.explorer_calls + jnp.sum(use_explorer).astype(jnp.int32),
-            explorer_acts=explorer_acts,
             n_updates=n_updates, key=key)
         outcome = jnp.where(done, info["outcome"], IN_GAME)
         size = self.buffer.size(replay_state)
@@ -397,57 +346,3 @@ def make_train(config: Config):
 
     return train
 
-
-def greedy_policy(config: Config):
-    """`policy(params, key, obs) -> env action` of one observation (`hfojax.env.rollout`'s
-    convention): the exploiter's greedy action, `params` from `Learner.policy_params`."""
-    env = HFOEnv(config.n_kinds)
-    nets = make_nets(config, env.action_dim, env.observation_dim)
-
-    def policy(params, _, obs):
-        flat = ddpg.policy(params, obs[None], actor=nets.actor, critic=nets.critic)[0]
-        return to_env_action(config, flat)
-
-    return policy
-
-
-@functools.lru_cache(maxsize=16)
-def evaluation_episodes(config: Config, episodes: int):
-    """`run(key, env_params, policy_params) -> counts` of `episodes` greedy episodes (rollout)."""
-    return make_episodes(HFOEnv(config.n_kinds), greedy_policy(config), episodes,
-                        max_episode_steps=config.frames_per_trial + 1)
-
-
-@functools.lru_cache(maxsize=16)
-def seeds_episodes(config: Config, episodes: int, one_by_one: bool = False):
-    """`evaluation_episodes` over seeds: `run(keys [N], env_params, policy_params [N, ...])`.
-
-    vmapped (selection, inside training's vmapped seeds), or `one_by_one` with
-    `lax.map`: each seed then plays exactly as it would alone (`evaluate`), where
-    the batched matmuls of vmap round differently and flip a rare greedy action.
-    """
-    rollout = evaluation_episodes(config, episodes)
-    if one_by_one:
-        return jax.jit(lambda keys, env, actors: jax.lax.map(
-            lambda ka: rollout(ka[0], env, ka[1]), (keys, actors)))
-    return jax.jit(jax.vmap(rollout, in_axes=(0, None, 0)))
-
-
-def _result(counts) -> dict:
-    result = summary(counts)
-    return {"success_rate": result["goal_rate"], "steps_to_goal": result["steps_per_goal"],
-            "shares": result["shares"], "episodes": result["episodes"]}
-
-
-def evaluate(policy_params, config: Config, key, episodes: int) -> dict:
-    """Greedy exploiter episodes in parallel: success rate, steps to goal, outcome shares.
-    `policy_params`: `Learner.policy_params` (P-DDPG: the actor's parameters)."""
-    return _result(evaluation_episodes(config, episodes)(key, env_params(config), policy_params))
-
-
-def evaluate_seeds(policy_params, config: Config, keys, episodes: int) -> list[dict]:
-    """`evaluate` of N seeds' exploiters (leading axis N) in one program, seed s with
-    keys[s]: the same numbers as `evaluate` of each seed alone."""
-    counts = seeds_episodes(config, episodes, one_by_one=True)(keys, env_params(config),
-                                                                policy_params)
-    return [_result(jax.tree.map(lambda x: x[s], counts)) for s in range(keys.shape[0])]

@@ -12,7 +12,8 @@ import os
 import numpy as np
 
 from hfojax.env.render import new_figure
-from hfojax.runs.files import METRICS, read_metrics_rows
+from hfojax.runs.files import METRICS
+from hfojax.runs.metrics import read_metrics_rows
 
 # Table 1 of the paper: success rate of the 5 rounds, 1000 test episodes each.
 PAPER_TABLE1 = {
@@ -82,7 +83,7 @@ def table_markdown(summary: dict) -> str:
     platforms = sorted({str(p) for r in summary["agents"].values()
                         for p in r["train_platforms"]})
     lines += ["", f"Trained on: {'; '.join(platforms)} (the CPU kind and JAX's version move "
-              "the numbers: run_files.platform)."]
+              "the numbers: hfojax.runs.config_record.platform)."]
     if summary.get("extends"):
         went_on = ", ".join(f"{LABELS[a]} {i:,}" for a, i in summary["extends"]["iterations"].items())
         lines += ["", f"Each agent went on from its run in {summary['extends']['study']} (at "

@@ -11,9 +11,10 @@ import pytest
 from hfojax import HFOEnv, make_params
 from hfojax.env import actions, physics, referee, scripted
 from hfojax.env.params import REWARD_HAND_CRAFTED
-from tests.scripts import load_script, two_arg
 
-ns = load_script("benchmarks/numpy_server.py")
+from benchmarks import numpy_server as ns
+from tests.policies import two_arg
+
 
 D, T, K, X = physics.DASH, physics.TURN, physics.KICK, physics.TACKLE
 # (kind, power, direction): chase and kick the ball, back-dash, side-dash, a

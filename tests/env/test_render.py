@@ -11,7 +11,7 @@ pytest.importorskip("PIL")
 from hfojax import HFOEnv, make_params  # noqa: E402
 from hfojax.env import physics, referee, scripted  # noqa: E402
 from hfojax.env.render import record_episode, render_episode, render_state  # noqa: E402
-from tests.scripts import two_arg  # noqa: E402
+from tests.policies import two_arg  # noqa: E402
 
 PARAMS = make_params()
 ENV = HFOEnv(3)

@@ -10,14 +10,14 @@ import numpy as np
 import pytest
 from flax import serialization
 
-from hfojax.learner.config import make_config
+from hfojax.learner.presets import make_config
 from hfojax.errors import InputError, RunError
-from hfojax.runs.files import BEST, CHECKPOINT, platform
+from hfojax.runs.config_record import platform
+from hfojax.runs.files import BEST, CHECKPOINT
 from hfojax.runs.run import Run
-from tests.scripts import load_script
+from experiments import branch
 from tests.tiny_runs import TINY, metrics_without_wall_time
 
-branch = load_script("experiments/branch.py")
 TINY_80 = {**TINY, "hidden": (16,), "predictor_hidden": (16,), "train_iters": 80}
 
 

@@ -108,30 +108,6 @@ def test_update_finite_changes_params_and_soft_target():
     jax.tree.map(lambda a, b: np.testing.assert_equal(a.dtype, b.dtype), state, new)
 
 
-def test_twin_critics_of_one_copy_update_as_the_single_critic():
-    # Two identical critics: the target's minimum is the single critic's Q', each twin
-    # takes the single critic's gradient step, and the actor ascends the first. The
-    # clip is lifted (the twins' global norm is sqrt(2) times the single one's).
-    single, twin = (dataclasses.replace(HYPER, clip_norm=1e9, twin_critics=t) for t in (0, 1))
-    state = _init(jax.random.PRNGKey(0), hyper=single)
-    pair = jax.tree.map(lambda p: jnp.stack([p, p]), state.critic_params)
-    state2 = state.replace(critic_params=pair, target_critic_params=pair,
-                           critic_opt_state=ddpg.make_optimizers(twin)[1].init(pair))
-    batch, reward, mc = _batch(jax.random.PRNGKey(1))
-    update = functools.partial(ddpg.update, actor=ACTOR, critic=CRITIC)
-    new, m = jax.jit(functools.partial(update, hyper=single))(state, batch, reward, mc, LO, HI)
-    new2, m2 = jax.jit(functools.partial(update, hyper=twin))(state2, batch, reward, mc, LO, HI)
-    close = functools.partial(np.testing.assert_allclose, rtol=1e-5, atol=1e-7)
-    for k in range(2):
-        jax.tree.map(lambda a, b: close(a[k], b), new2.critic_params, new.critic_params)
-    jax.tree.map(close, new2.actor_params, new.actor_params)
-    close(m2["critic_loss"], 2 * m["critic_loss"])
-    close(m2["q"], m["q"])
-    fresh = _init(jax.random.PRNGKey(0), hyper=twin)  # two independently drawn critics
-    kernels = [x for x in jax.tree.leaves(fresh.critic_params) if x.ndim == 3]
-    assert kernels and all(x.shape[0] == 2 and not np.allclose(x[0], x[1]) for x in kernels)
-
-
 def test_nan_sets_finite_flag_false():
     state = _init(jax.random.PRNGKey(0))
     batch, reward, mc = _batch(jax.random.PRNGKey(1))
@@ -255,7 +231,7 @@ def test_multi_pass_critic_passes_are_apart():
 def test_multi_pass_policy_takes_the_critics_argmax():
     state = _mp_init(jax.random.PRNGKey(0))
     obs = jax.random.normal(jax.random.PRNGKey(1), (B, S))
-    params = ddpg.policy_params(state, critic=MP_CRITIC, hyper=HYPER)
+    params = ddpg.policy_params(state, critic=MP_CRITIC)
     flat = ddpg.policy(params, obs, actor=MP_ACTOR, critic=MP_CRITIC)
     x = MP_ACTOR.apply(state.actor_params, obs)
     q = MP_CRITIC.apply(state.critic_params, obs, x, method="per_kind")
@@ -303,7 +279,7 @@ def test_advantage_learning_target_hand_computed(actor, critic):
     if critic is MP_CRITIC:  # the replay stores a one-hot kind as the scores
         kind = jax.nn.one_hot(jnp.argmax(batch["action"][:, :N_KINDS], -1), N_KINDS)
         batch = {**batch, "action": batch["action"].at[:, :N_KINDS].set(kind)}
-    target = ddpg.policy_params(other, critic=critic, hyper=hyper)
+    target = ddpg.policy_params(other, critic=critic)
 
     def v(obs):
         return critic.apply(other.critic_params, obs,
@@ -320,29 +296,3 @@ def test_advantage_learning_target_hand_computed(actor, critic):
     _, m0 = jax.jit(functools.partial(ddpg.critic_step, actor=actor, critic=critic,
                                       hyper=HYPER))(state, batch, reward, mc)
     assert not np.isclose(m0["critic_loss"], m["critic_loss"])
-
-
-def test_return_bound_lifts_the_target_to_a_positive_return_only():
-    # y = max(y, R) where R > 0 (He et al. 2017); R <= 0 leaves the target as it was, so a
-    # run with no goal yet computes what it computes without the bound.
-    hyper = dataclasses.replace(HYPER, return_bound=True)
-    state = _init(jax.random.PRNGKey(0))
-    batch, reward, _ = _batch(jax.random.PRNGKey(1))
-    mc = jnp.where(jnp.arange(B) % 2 == 0, 1e3, -1e3)  # far above / below any y here
-    target = ddpg.policy_params(state.replace(actor_params=state.target_actor_params,
-                                              critic_params=state.target_critic_params),
-                                critic=CRITIC, hyper=HYPER)
-    next_q = CRITIC.apply(state.target_critic_params, batch["next_obs"],
-                          ddpg.policy(target, batch["next_obs"], actor=ACTOR, critic=CRITIC))
-    y = ddpg.mixed_target(reward, mc, batch["terminal"], next_q, HYPER.gamma, HYPER.beta)
-    y = jnp.where(mc > 0, jnp.maximum(y, mc), y)
-    q = CRITIC.apply(state.critic_params, batch["obs"], batch["action"])
-
-    def loss(h, mc_return):
-        step = jax.jit(functools.partial(ddpg.critic_step, actor=ACTOR, critic=CRITIC, hyper=h))
-        return step(state, batch, reward, mc_return)[1]["critic_loss"]
-
-    np.testing.assert_allclose(loss(hyper, mc), jnp.mean(jnp.square(q - y)), rtol=1e-5)
-    assert bool(jnp.all(y[::2] == 1e3))
-    failed = jnp.minimum(mc, 0.0)
-    assert float(loss(hyper, failed)) == float(loss(HYPER, failed))

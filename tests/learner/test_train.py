@@ -9,8 +9,10 @@ import numpy as np
 import pytest
 
 from hfojax.env import features
+from hfojax.learner import evaluation
 from hfojax.learner import train as train_lib
-from hfojax.learner.config import NOVELTY_FEATURES, make_config
+from hfojax.learner.config import NOVELTY_FEATURES
+from hfojax.learner.presets import make_config
 from hfojax.env.params import REWARD_HAND_CRAFTED
 
 TINY = dict(n_envs=8, hidden=(32,), predictor_hidden=(32,), batch_size=16,
@@ -106,28 +108,6 @@ PLAIN = {**TINY, "learner": "p-ddpg", "advantage_alpha": 0.0, "explorer_extrinsi
          "positive_fraction": 0.0}
 
 
-def test_evaluate_reports_rates():
-    cfg = make_config("quick", "ddpg", **PLAIN)
-    state = train_lib.Learner(cfg).init(jax.random.PRNGKey(0))
-    result = train_lib.evaluate(state.exploiter.actor_params, cfg, jax.random.PRNGKey(1), 20)
-    assert result["episodes"] == 20
-    assert 0.0 <= result["success_rate"] <= 1.0
-    assert abs(sum(result["shares"].values()) - 1.0) < 1e-6
-
-
-def test_evaluate_seeds_equals_one_seed_at_a_time():
-    """Seeds play one after another (lax.map). Played vmapped, the quick study's
-    hand-crafted rounds tested 0.922 0.534 0.879 0.794 0.790 where each alone
-    gives 0.921 0.534 0.875 0.796 0.793; this tiny config agrees either way."""
-    cfg = make_config("quick", "ddpg", **PLAIN)
-    trainer = train_lib.Learner(cfg)
-    actors = [trainer.init(jax.random.PRNGKey(s)).exploiter.actor_params for s in (0, 1)]
-    keys = jnp.stack([jax.random.PRNGKey(7), jax.random.PRNGKey(8)])
-    stacked = jax.tree.map(lambda *xs: jnp.stack(xs), *actors)
-    assert train_lib.evaluate_seeds(stacked, cfg, keys, 20) == [
-        train_lib.evaluate(a, cfg, k, 20) for a, k in zip(actors, keys)]
-
-
 @pytest.mark.parametrize("agent", ["ce-rmr", "ddpg"])
 def test_compiled_iteration_copies_no_staged_or_replay_array(agent):
     """The carried delay line and replay are updated in place: XLA's compiled
@@ -177,8 +157,8 @@ def test_mp_dqn_learner_trains_and_plays_the_critics_kind():
         q = trainer.nets.critic.apply(params["critic"], state.obs, x, method="per_kind")
         np.testing.assert_array_equal(flat[:, :cfg.n_kinds],
                                       jax.nn.one_hot(jnp.argmax(q, -1), cfg.n_kinds))
-    assert 0.0 <= train_lib.evaluate(trainer.policy_params(state.exploiter), cfg,
-                                     jax.random.PRNGKey(1), 4)["success_rate"] <= 1.0
+    assert 0.0 <= evaluation.evaluate(trainer.policy_params(state.exploiter), cfg,
+                                      jax.random.PRNGKey(1), 4)["success_rate"] <= 1.0
 
 
 def _one_update_round(cfg):
@@ -194,68 +174,26 @@ def _one_update_round(cfg):
         exploiter, explorer)
 
 
-def test_more_predictor_updates_train_only_the_predictor():
-    """predictor_updates = 3: one update round takes 3 predictor steps, the first on the
-    DDPGs' batch; the exploiter and explorer are those of one step (their batch is kept)."""
-    cfg = make_config("quick", "ce-rmr", **TINY)
-    trainer, state, _, one = _one_update_round(cfg)
-    more = train_lib.Learner(dataclasses.replace(cfg, predictor_updates=3))
-    agents = (state.exploiter, state.explorer, state.predictor, state.replay)
-    (*got, predictor, _), metrics = more._update_round(agents, jax.random.PRNGKey(4))
-    for a, b in zip(jax.tree.leaves(got), jax.tree.leaves(one)):
-        np.testing.assert_array_equal(a, b)
-    (_, _, single, _), single_metrics = trainer._update_round(agents, jax.random.PRNGKey(4))
-    assert int(predictor.step) == int(state.predictor.step) + 3
-    assert int(single.step) == int(state.predictor.step) + 1
-    assert float(metrics["predictor_loss"]) == float(single_metrics["predictor_loss"])
-    assert bool(metrics["finite"])
-    assert not np.allclose(jax.tree.leaves(predictor.params)[0],
-                           jax.tree.leaves(single.params)[0])
-
-
-def test_non_episodic_explorer_bootstraps_through_episode_ends():
-    """explorer_episodic=False: the explorer's update sees no terminal and no
-    Monte Carlo term (beta 0: any stored return gives the same update); the
-    exploiter's is unchanged."""
-    cfg = make_config("quick", "ce", **{**PLAIN, "explorer_episodic": False, "batch_size": 256})
-    trainer, state, batch, (exploiter, explorer) = _one_update_round(cfg)
-    assert float(batch["terminal"].sum()) > 0
-    hyper = dataclasses.replace(trainer.hyper, beta=0.0)
-    expected, _ = train_lib.ddpg.update(
-        state.explorer, {**batch, "terminal": jnp.zeros_like(batch["terminal"])},
-        batch["intrinsic"], jnp.zeros_like(batch["intrinsic"]), trainer.lo, trainer.hi,
-        actor=trainer.nets.actor, critic=trainer.nets.critic, hyper=hyper)
-    for a, b in zip(jax.tree.leaves(explorer), jax.tree.leaves(expected)):
-        np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-7)
-    episodic, _ = train_lib.ddpg.update(
-        state.exploiter, batch, batch["reward"], batch["mc_return"], trainer.lo, trainer.hi,
-        actor=trainer.nets.actor, critic=trainer.nets.critic, hyper=trainer.hyper)
-    for a, b in zip(jax.tree.leaves(exploiter), jax.tree.leaves(episodic)):
-        np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-7)
-
-
 def test_trainer_reads_every_ddpg_hyperparameter_from_the_config():
     chosen = dict(lr_actor=3e-4, lr_critic=2e-4, adam_b1=0.9, adam_b2=0.99, clip_norm=5.0,
-                  tau=1e-2, gamma=0.95, beta=0.5, twin_critics=True, advantage_alpha=0.3,
-                  return_bound=True)
+                  tau=1e-2, gamma=0.95, beta=0.5, advantage_alpha=0.3)
     assert set(chosen) == {f.name for f in dataclasses.fields(train_lib.ddpg.DDPGHyper)}
     trainer = train_lib.Learner(make_config("quick", "ce", **TINY, **chosen))
     assert trainer.hyper == train_lib.ddpg.DDPGHyper(**chosen)
 
 
 def test_advantage_learning_is_the_exploiters_and_the_explorer_is_paid_extrinsic():
-    """advantage_alpha and return_bound reach the exploiter's update only;
+    """advantage_alpha reaches the exploiter's update only;
     explorer_extrinsic = w pays the explorer r_int + w r, with the Monte Carlo return
     R_int + w R."""
     cfg = make_config("quick", "ce", **{**PLAIN, "reward_kind": REWARD_HAND_CRAFTED,
-                                        "advantage_alpha": 0.5, "explorer_extrinsic": 3.0,
-                                        "return_bound": True})
+                                        "advantage_alpha": 0.5, "explorer_extrinsic": 3.0})
     trainer, state, batch, (exploiter, explorer) = _one_update_round(cfg)
     assert float(jnp.abs(batch["reward"]).sum()) > 0
     update = functools.partial(train_lib.ddpg.update, lo=trainer.lo, hi=trainer.hi,
                                actor=trainer.nets.actor, critic=trainer.nets.critic)
-    assert trainer.hyper.advantage_alpha == 0.5 and trainer.hyper.return_bound
-    plain = dataclasses.replace(trainer.hyper, advantage_alpha=0.0, return_bound=False)
+    assert trainer.hyper.advantage_alpha == 0.5
+    plain = dataclasses.replace(trainer.hyper, advantage_alpha=0.0)
     expected = {
         "exploiter": update(state.exploiter, batch, batch["reward"], batch["mc_return"],
                             hyper=trainer.hyper)[0],
@@ -298,32 +236,16 @@ def test_positive_fraction_feeds_the_exploiter_positive_returns_only():
         np.testing.assert_array_equal(a, b)
 
 
-def test_scripted_explorer_plays_the_scripted_agent_and_scores():
-    # Epsilon is 1 during warm-up: every step is the scripted agent's, stored as played.
-    from hfojax.env import actions, scripted
-
-    cfg = make_config("quick", "ddpg", **{**TINY, "scripted_explorer": True,
-                                          "epsilon_schedule": "paper", "warmup_iters": 200,
-                                          "train_iters": 200, "untouched_time": 100,
-                                          "frames_per_trial": 150})
-    state, metrics = jax.jit(train_lib.make_train(cfg))(jax.random.PRNGKey(0))
-    n = int(state.replay.size)
-    assert n > 0
-    obs, stored = state.replay.storage["obs"][:n], state.replay.storage["action"][:n]
-    expected = actions.normalize(jax.vmap(lambda o: scripted.policy(None, None, o))(obs), 3)
-    np.testing.assert_allclose(stored, expected, atol=1e-5)
-    assert int(metrics["goals"].sum()) > 0  # the scripted agent scores (0.95 with HFO's rules)
-
-
 def _who_acts(cfg, n_iters):
-    """Per iteration after `cfg`'s warm-up: `explorer_acts` before and after it, the
-    explorer's calls it made, and where an episode ended."""
+    """Per iteration after `cfg`'s warm-up: where the explorer plays (the iteration's own
+    draw, `Learner._act` with the key `iteration` gives it), the explorer's calls the
+    iteration made, and where an episode ended."""
     trainer = train_lib.Learner(cfg)
 
     def iteration(state, it):
+        _, explorer_plays = trainer._act(state, jax.random.split(state.key, 5)[1], it)
         new, metrics = trainer.iteration(state, it)
-        return new, (state.explorer_acts, new.explorer_acts,
-                     new.explorer_calls - state.explorer_calls,
+        return new, (explorer_plays, new.explorer_calls - state.explorer_calls,
                      metrics["episode_outcome"] != train_lib.IN_GAME)
 
     start = trainer.learn_start
@@ -332,22 +254,12 @@ def _who_acts(cfg, n_iters):
     return (np.asarray(x)[start:] for x in out)
 
 
-@pytest.mark.parametrize("choice", ["step", "episode"])
-def test_explorer_choice_per_step_or_per_episode(choice):
-    """explorer_choice "step" [P]: a fresh draw every step; "episode": the draw made at an
-    episode's start holds until it ends. Either way the explorer plays a share epsilon
-    (0.5 here, no anneal) of what is drawn, and `explorer_acts` is who played."""
+def test_who_acts_is_drawn_every_step():
+    """A fresh draw every step [P]: the explorer plays a share epsilon (0.5 here, no
+    anneal) of the steps, switching mid-episode."""
     cfg = make_config("quick", "ddpg", **{
-        **TINY, "explorer_choice": choice, "epsilon_schedule": "paper", "epsilon_start": 0.5,
-        "epsilon_factor": 1.0})
-    before, after, calls, done = _who_acts(cfg, 300)
-    switched = before != after
-    if choice == "episode":
-        np.testing.assert_array_equal(calls, before.sum(-1))  # the episode's actor played
-        assert not np.any(switched & ~done)  # and changes only where an episode ended
-        drawn = after[done]
-    else:
-        np.testing.assert_array_equal(calls, after.sum(-1))
-        assert np.any(switched & ~done)  # mid-episode switches
-        drawn = after.reshape(-1)
-    assert drawn.size > 100 and 0.35 < drawn.mean() < 0.65
+        **TINY, "epsilon_schedule": "paper", "epsilon_start": 0.5, "epsilon_factor": 1.0})
+    plays, calls, done = _who_acts(cfg, 300)
+    np.testing.assert_array_equal(calls, plays.sum(-1))
+    assert np.any((plays[:-1] != plays[1:]) & ~done[:-1])  # mid-episode switches
+    assert plays.size > 100 and 0.35 < plays.mean() < 0.65

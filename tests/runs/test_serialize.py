@@ -7,7 +7,7 @@ import pytest
 from flax import serialization
 
 from hfojax.runs import serialize
-from hfojax.learner.config import make_config
+from hfojax.learner.presets import make_config
 from hfojax.learner.train import Learner
 
 

@@ -4,19 +4,16 @@ import jax
 import numpy as np
 import pytest
 
-from hfojax.learner.config import make_config
+from hfojax.learner.presets import make_config
 from hfojax.runs.run import Run
 
-TINY = dict(n_envs=8, hidden=(16,), predictor_hidden=(16,), batch_size=16,
-            replay_capacity=2000, frames_per_trial=30, untouched_time=20, warmup_iters=40,
-            updates_per_iter=1, train_iters=80, chunk_iters=80)
 
 needs_devices = pytest.mark.skipif(jax.device_count() < 4, reason="needs 4 (fake) devices: "
                                    "XLA_FLAGS=--xla_force_host_platform_device_count=4")
 
 
 def metrics_of(tmp_path, name, seeds, devices):
-    cfg = make_config("quick", "ce-rmr", **TINY)
+    cfg = make_config("tiny", "ce-rmr", chunk_iters=80)
     run = Run(cfg, str(tmp_path / name), seeds, seed=0, devices=devices)
     state = run.fresh_state()
     state, metrics = run._chunk(state, jax.numpy.int32(0), cfg.train_iters)
@@ -41,6 +38,6 @@ def test_sharded_over_four_devices_equals_unsharded(tmp_path, seeds):
 
 
 def test_device_count_is_checked():
-    cfg = make_config("quick", "ddpg", **TINY)
+    cfg = make_config("tiny", "ddpg")
     with pytest.raises(ValueError, match="--devices"):
         Run(cfg, "unused", 1, devices=10_000)

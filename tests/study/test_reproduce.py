@@ -8,10 +8,14 @@ from pathlib import Path
 import pytest
 
 from hfojax import cli
-from hfojax.runs import files as run_files
-from hfojax.learner.config import make_config
-from hfojax.study.reproduce import StudyClock, _iterations_trained
-from hfojax.runs.run import Run, fmt_time
+from hfojax.learner.presets import make_config
+from hfojax.runs.config_record import platform
+from hfojax.runs.files import exclusive
+from hfojax.runs.progress import fmt_time
+from hfojax.runs.run import Run
+from hfojax.study.fifo_prefix import FIFO_PREFIX_META
+from hfojax.study.reproduce import _iterations_trained
+from hfojax.study.workers import StudyClock
 from tests.tiny_runs import TINY, metrics_without_wall_time, sets
 
 REPRODUCE_TINY = ["--rounds", "1", "--episodes", "10", *sets({**TINY, "train_iters": 40})]
@@ -36,8 +40,8 @@ def test_reproduce_one_round(reproduced):
             Path(out, "ce-rmr", "metrics.csv").read_text().splitlines()[1:]]
     assert table["agents"]["ce-rmr"]["train_wall_s"] == max(wall) > 0
     # where each agent trained: the CPU kind and JAX's version move the numbers
-    assert table["agents"]["ce-rmr"]["train_platforms"] == [run_files.platform()]
-    assert f"Trained on: {run_files.platform()} (" in Path(out, "table1.md").read_text()
+    assert table["agents"]["ce-rmr"]["train_platforms"] == [platform()]
+    assert f"Trained on: {platform()} (" in Path(out, "table1.md").read_text()
     # no goal, so CE + RMR's replay stayed FIFO's: CE started at its end (tests/test_fifo_prefix.py)
     assert [table["agents"][a]["fifo_prefix_iterations"] for a in ("ce", "ce-rmr")] == [40, 0]
     assert table["agents"]["ce"]["success_rate"] == table["agents"]["ce-rmr"]["success_rate"]
@@ -45,7 +49,7 @@ def test_reproduce_one_round(reproduced):
             in Path(out, "table1.md").read_text())
     # CE holds the prefix's state now: CE + RMR's copy is gone, its record stays
     assert sorted(n for n in os.listdir(Path(out, "ce-rmr")) if n.startswith("fifo_prefix")) == [
-        run_files.FIFO_PREFIX_META]
+        FIFO_PREFIX_META]
     for name in ("table1.md", "fig4_reward.png", "fig5_curiosity.png", "success_rate.png"):
         assert os.path.getsize(os.path.join(out, name)) > 0
 
@@ -159,7 +163,7 @@ def test_reproduce_refuses_run_directories_another_process_trains(tmp_path, caps
     held = [Run(make_config("quick", a, **TINY), str(out / a), 1) for a in ("ddpg", "ce")]
     for run in held:
         os.makedirs(run.run_dir)
-    with held[0].exclusive(), held[1].exclusive():
+    with exclusive(held[0].run_dir), exclusive(held[1].run_dir):
         assert cli.main(["reproduce", "--out", str(out), "--jobs", "2", "--agents", "ddpg", "ce",
                          *REPRODUCE_TINY]) == 2
     captured = capsys.readouterr()
@@ -203,7 +207,7 @@ def test_a_workers_records_are_json_and_its_other_lines_text():
     import io
     import queue
 
-    from hfojax.study.reproduce import _pump
+    from hfojax.study.workers import _pump
 
     records = queue.Queue()
     _pump(io.StringIO('{"progress": {"agent": "ce"}}\n{"line": "== DDPG + CE"}\nwarning: x\n'

@@ -1,1 +1,1 @@
-"""The environment under other libraries' interfaces: `gymnasium` (gym-soccer's tasks)."""
+"""The environment under other interfaces: `gymnasium` (gym-soccer's tasks through Gymnasium)."""

@@ -1,0 +1,1 @@
+"""Experiments: each script answers one question (README.md here maps them to RESULTS.md)."""

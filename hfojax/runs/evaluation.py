@@ -1,0 +1,38 @@
+"""`hfojax evaluate`: greedy test episodes of a run's exploiters, written to evaluation.json."""
+
+from __future__ import annotations
+
+import json
+import os
+
+import jax
+import jax.numpy as jnp
+
+from hfojax.errors import INT32_MAX, device_errors, require_int
+from hfojax.learner.evaluation import evaluate_seeds
+from hfojax.runs.files import EVALUATION, atomic_write, remove_stale_temps
+from hfojax.runs.run import Run
+
+
+def evaluate_run(run_dir: str, episodes: int, seed: int = 1234, model: str = "last") -> dict:
+    """Greedy test episodes of every seed's exploiter (`Run.exploiters`), all seeds in one
+    program; writes evaluation.json or evaluation_best.json. Both models play the same
+    test episodes' keys (seed s: PRNGKey(seed + s)), unlike the selection's."""
+    # checked before the checkpoint is read (make_episodes checks episodes again, later)
+    episodes = require_int("episodes", episodes, 1, INT32_MAX)
+    seed = require_int("seed", seed, 0, 2**32 - 1)
+    run = Run.open(run_dir)
+    # the goal episodes' steps are summed in an int32; seed s plays from PRNGKey(seed + s)
+    require_int("episodes", episodes, 1, INT32_MAX // run.config.staging_window)
+    require_int("seed", seed, 0, 2**32 - run.seeds)
+    remove_stale_temps(run_dir)
+    with device_errors("--episodes, hidden, seeds"):
+        actors, it, extra = run.exploiters(model)
+        keys = jnp.stack([jax.random.PRNGKey(seed + s) for s in range(run.seeds)])
+        per_seed = evaluate_seeds(actors, run.config, keys, episodes)
+    result = {"model": model, "iteration": it, "episodes": episodes,
+              "success_rate": [r["success_rate"] for r in per_seed],
+              "steps_to_goal": [r["steps_to_goal"] for r in per_seed],
+              "shares": [r["shares"] for r in per_seed], **extra}
+    atomic_write(os.path.join(run_dir, EVALUATION[model]), json.dumps(result, indent=1).encode())
+    return result
