@@ -8,7 +8,7 @@ from hfojax.errors import InputError
 from hfojax.env.params import EnvParams, from_server_param, make_params
 from hfojax.env.referee import GOAL, IN_GAME, OUT_OF_BOUNDS, OUT_OF_TIME, OUTCOME_NAMES
 
-try:  # Gymnasium's ids hfojax/Soccer-v0 and hfojax/SoccerEmptyGoal-v0 (hfojax.env.wrappers.gymnasium)
+try:  # gym-soccer's ids through Gymnasium (hfojax.env.wrappers.gymnasium)
     import gymnasium  # noqa: F401
 except ImportError:
     pass

@@ -52,7 +52,7 @@ class EnvState:
     collided_ball: jax.Array  # bool: events of the step that produced this state
     collided_post: jax.Array  # bool: the player (not the ball) hit a post
     touched: jax.Array  # bool: the agent has been within the kickable area
-    kick_rewarded: jax.Array  # bool: the hand-crafted I_kick was given
+    kick_rewarded: jax.Array  # bool: the shaped rewards' I_kick was given
     episode_return: jax.Array  # float32
 
 
@@ -108,11 +108,13 @@ def _transition(key_words, state: EnvState, action: actions.Action, params: EnvP
     outcome = jnp.where(goal, referee.GOAL, jnp.where(
         out, referee.OUT_OF_BOUNDS, jnp.where(timeout, referee.OUT_OF_TIME, referee.IN_GAME)))
 
-    kickable = features.library_kickable(world, params)
-    kick_bonus = kickable & ~features.library_kickable(prev, params) & ~state.kick_rewarded
+    first = state.time == 0
+    kick_bonus = rewards.kick_bonus(features.library_kickable(world, params),
+                                    features.library_kickable(prev, params), state.kick_rewarded,
+                                    first, params)
     touched = state.touched | near
     reward = rewards.reward(prev, world, goal=goal, kick_bonus=kick_bonus, touched=touched,
-                            first=state.time == 0, done=outcome != referee.IN_GAME, params=params)
+                            first=first, done=outcome != referee.IN_GAME, params=params)
     stepped = EnvState(
         world=world, time=time.astype(jnp.int32), untouched=untouched.astype(jnp.int32),
         last_sent=sent, collided_ball=events.collided_ball, collided_post=events.player_post,

@@ -25,9 +25,11 @@ from flax import struct
 
 from hfojax.errors import InputError
 
-# Reward kinds (EnvParams.reward_kind).
+# Reward kinds (EnvParams.reward_kind, `hfojax.env.rewards`).
 REWARD_BINARY = 0
 REWARD_HAND_CRAFTED = 1
+REWARD_EMPTY_GOAL = 2  # openai/gym-soccer's SoccerEmptyGoal-v0
+REWARD_SCORE_GOAL = 3  # cycraig/gym-soccer's SoccerScoreGoal-v0
 
 
 @struct.dataclass
@@ -148,7 +150,7 @@ _RANGES: dict[str, tuple[float, float, bool, bool]] = {
     "untouched_time": (1, 1_000_000, False, False),
     "frames_per_trial": (1, 1_000_000, False, False),
     "tackle_cycles": (0, 1_000_000, False, False),
-    "reward_kind": (REWARD_BINARY, REWARD_HAND_CRAFTED, False, False),
+    "reward_kind": (REWARD_BINARY, REWARD_SCORE_GOAL, False, False),
     "min_moment": (-360.0, 0.0, False, False),
     "max_moment": (0.0, 360.0, False, False),
     "min_dash_power": (-_INF, 0.0, False, False),

@@ -1,7 +1,8 @@
 """Pictures of HFO states: a PNG of one state, an animated GIF of an episode.
 
-    from hfojax.env.render import record_episode, render_episode, render_state
+    from hfojax.env.render import record_episode, render_episode, render_rgb, render_state
     render_state(state, params, "state.png")
+    frame = render_rgb(state, params)  # (500, 400, 3) uint8
     states = record_episode(env, policy, key, params, max_steps=501)
     render_episode(states, params, "episode.gif", fps=10)
 
@@ -208,6 +209,16 @@ def render_state(state, params: EnvParams, path=None, ax=None, *, figsize=(4.0, 
     if own:
         _close(fig)
     return None
+
+
+def render_rgb(state, params: EnvParams, *, figsize=(4.0, 5.0), dpi=100) -> np.ndarray:
+    """One state drawn as `render_state` draws it, as an RGB array (height, width, 3) of uint8
+    (what Gymnasium's `render_mode="rgb_array"` returns)."""
+    fig = render_state(state, params, figsize=figsize, dpi=dpi)
+    fig.canvas.draw()
+    frame = np.array(fig.canvas.buffer_rgba())[..., :3]
+    _close(fig)
+    return frame
 
 
 def _close(fig):

@@ -1,6 +1,7 @@
-"""hfojax/Soccer-v0 and hfojax/SoccerEmptyGoal-v0 through Gymnasium (the `gymnasium` extra):
-Gymnasium's checker, gym-soccer's spaces, the vector env's goal rate against the JAX env's,
-and clear errors for bad actions."""
+"""hfojax/Soccer-v0, hfojax/SoccerEmptyGoal-v0 and hfojax/SoccerScoreGoal-v0 through Gymnasium
+(the `gymnasium` extra): Gymnasium's checker, gym-soccer's spaces, the vector env's goal rate
+against the JAX env's, and clear errors for bad actions (gym-soccer's flat actions, status
+and rewards: tests/env/test_gym_soccer.py)."""
 
 import jax
 import jax.numpy as jnp
@@ -15,14 +16,14 @@ from hfojax.env import scripted  # noqa: E402
 from hfojax.env.referee import GOAL  # noqa: E402
 from hfojax.env.wrappers.gymnasium import SoccerEnv, to_action  # noqa: E402
 
-IDS = ("hfojax/Soccer-v0", "hfojax/SoccerEmptyGoal-v0")
+IDS = ("hfojax/Soccer-v0", "hfojax/SoccerEmptyGoal-v0", "hfojax/SoccerScoreGoal-v0")
 N_ENVS, N_STEPS = 256, 400
 
 
 @pytest.mark.parametrize("env_id", IDS)
 def test_gymnasium_env_checker_passes(env_id):
-    env = gymnasium.make(env_id)
-    check_env(env.unwrapped, skip_render_check=True)
+    env = gymnasium.make(env_id, render_mode="rgb_array")
+    check_env(env.unwrapped)
     space = env.action_space
     assert isinstance(space, gymnasium.spaces.Tuple) and space[0].n == 3
     np.testing.assert_array_equal(space[1].low, [0, -180])
@@ -119,7 +120,12 @@ def test_single_env_episode_ends_and_resets():
     ((0, [1.0], [0.0], [0.0, 0.0]), "dash parameters: shape \\(2,\\)"),
     ((0.5, [0.0, 0.0], [0.0], [0.0, 0.0]), "action kind"),
     ([0, [0.0, 0.0]], "gym-soccer action is a tuple"),
-    (np.zeros(8), "gym-soccer action is a tuple"),
+    (np.zeros(5), "or a flat array of shape \\(>= 6,\\)"),
+    ([0.0, 0.0, 0.0, 0.0], "or a flat array"),
+    ("dash", "or a flat array"),
+    (np.array([3.0, 0, 0, 0, 0, 0]), "outside 0 \\(DASH\\)"),
+    (np.array([0.5, 0, 0, 0, 0, 0]), "action kind"),
+    (np.array([2.0, 0, 0, 0, 0, float("nan")]), "must be finite"),
 ])
 def test_bad_actions_are_refused_in_one_line(bad, message):
     with pytest.raises(ValueError, match=message) as err:
@@ -141,3 +147,6 @@ def test_vector_env_refuses_a_wrong_batch():
     envs.reset(seed=0)
     with pytest.raises(ValueError, match="shape \\(4,\\)"):
         envs.step((np.zeros(3, int), np.zeros((3, 2)), np.zeros((3, 1)), np.zeros((3, 2))))
+    for flat in (np.zeros((3, 7)), np.zeros((4, 5)), np.zeros(7)):
+        with pytest.raises(ValueError, match="flat array of shape \\(4, >= 6\\)"):
+            envs.step(flat)

@@ -120,7 +120,7 @@ def test_from_server_param_validates():
     (dict(stamina_capacity=float("nan")), "stamina_capacity"),
     (dict(kick_power_rate=float("inf")), "kick_power_rate"),
     (dict(ball_size=0.0), "ball_size"),
-    (dict(reward_kind=2), "reward_kind"),
+    (dict(reward_kind=4), "reward_kind"),
     (dict(untouched_time=0), "untouched_time"),
 ])
 def test_invalid_values_raise_naming_the_field(overrides, field):
