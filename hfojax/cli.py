@@ -1,10 +1,11 @@
-"""The `hfojax` command: train, evaluate, reproduce (the paper's Table 1), render.
+"""The `hfojax` command: train, evaluate, reproduce (the paper's Table 1), render, play-hfo.
 
     hfojax train --agent ce-rmr --preset quick --seeds 5 --out runs/ce-rmr
     hfojax train --resume runs/ce-rmr [--set train_iters=N]
     hfojax evaluate runs/ce-rmr --episodes 1000 [--model best]
     hfojax reproduce --preset quick --out runs/quick
     hfojax render runs/ce-rmr --episodes 3 --out agent.gif [--model best]
+    hfojax play-hfo runs/ce-rmr --hfo HFO_DIR --port 6000 --episodes 200 [--model best]
 
 Errors a user can cause (a wrong name, a missing or foreign run directory, a
 corrupt checkpoint, a bad value) print one line and exit non-zero.
@@ -247,6 +248,9 @@ def build_parser() -> argparse.ArgumentParser:
     model_arg(p)
     p.add_argument("--out", required=True, metavar="FILE.gif")
     p.set_defaults(func=cmd_render)
+    from hfojax.runs import play_hfo
+
+    play_hfo.add_parser(sub)
     return parser
 
 
