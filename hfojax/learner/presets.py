@@ -6,7 +6,8 @@ RMR, and DDPG with the hand-crafted reward differ only in fields. Presets
 `quick` (the mechanism in an hour on 2 cores) and `long` (the paper's result
 in an afternoon), all on the same task and rules, and `tiny` (a smoke test of
 every part in seconds). Build one with `make_config(preset, agent,
-**overrides)`; it is validated (`hfojax.learner.config`). `departures` says
+**overrides)`; it is validated (`hfojax.learner.config`); a preset may give an agent
+its own fields (`PRESET_AGENTS`: `long`'s lengths). `departures` says
 where a preset departs from the paper, and why.
 """
 
@@ -64,6 +65,23 @@ PRESETS["tiny"] = {**PRESETS["quick"], "n_envs": 8, "hidden": (16,), "predictor_
                    "untouched_time": 20, "warmup_iters": 40, "updates_per_iter": 1,
                    "train_iters": 80, "chunk_iters": 40}
 
+# A preset's fields for one agent, applied after the preset's and the agent's
+# (`make_config`). `long`'s lengths: at 60,000 iterations the CE agents meet their bars
+# where at 40,000 they did not, and DDPG and the hand-crafted agent are done by 40,000
+# (measured at commit 8d62699 on 2026-12-25, 2-core AMD EPYC of CPU family 26).
+PRESET_AGENTS: dict[str, dict[str, dict[str, Any]]] = {
+    "long": {"ce": {"train_iters": 60_000}, "ce-rmr": {"train_iters": 60_000},
+             "ddpg": {"train_iters": 40_000}, "ddpg-shaped": {"train_iters": 40_000}},
+}
+# Why a preset gives a field per agent (`departures`), the measurement that chose it.
+PRESET_AGENT_REASONS: dict[str, dict[str, str]] = {
+    "long": {"train_iters": (
+        "per agent, as measured at commit 8d62699 on 2026-12-25 on a 2-core AMD EPYC of CPU "
+        "family 26: at 60,000 iterations the best kept exploiter tested 0.944 for CE and 0.910 "
+        "for CE + RMR, where at 40,000 they tested 0.786 and 0.555; DDPG tested 0.000 in every "
+        "test and the hand-crafted agent's best kept 0.984 at 40,000")},
+}
+
 # Why each preset's field departs from the paper (`departures`): what was measured.
 DEPARTURE_REASONS = {
     "n_envs": "the prototype's learner for 2 cores ([F]): 128 episodes in parallel",
@@ -100,7 +118,15 @@ def departures(config: Config) -> list[tuple[str, Any, Any, str]]:
     paper = dataclasses.asdict(make_config("paper", config.agent))
     mine = dataclasses.asdict(config)
     unread = ("preset", "agent") + (() if config.curiosity else CURIOSITY_FIELDS)
-    return [(name, mine[name], paper[name], DEPARTURE_REASONS.get(name, "an override"))
+    own = PRESET_AGENTS.get(config.preset, {}).get(config.agent, {})
+    own_why = PRESET_AGENT_REASONS.get(config.preset, {})
+
+    def why(name):  # a per-agent value the config still holds has its own reason
+        if name in own and own[name] == mine[name]:
+            return own_why.get(name, DEPARTURE_REASONS.get(name, "an override"))
+        return DEPARTURE_REASONS.get(name, "an override")
+
+    return [(name, mine[name], paper[name], why(name))
             for name in FIELDS if name not in unread and mine[name] != paper[name]]
 
 
@@ -120,8 +146,9 @@ def make_config(preset: str = "quick", agent: str = "ce-rmr", **overrides: Any) 
         raise InputError(f"unknown preset {preset!r}: choose one of {sorted(PRESETS)}")
     if agent not in AGENTS:
         raise InputError(f"unknown agent {agent!r}: choose one of {sorted(AGENTS)}")
-    return build({**PRESETS[preset], **AGENTS[agent], **overrides, "preset": preset,
-                  "agent": agent})
+    return build({**PRESETS[preset], **AGENTS[agent],
+                  **PRESET_AGENTS.get(preset, {}).get(agent, {}), **overrides,
+                  "preset": preset, "agent": agent})
 
 
 def for_agent(config: Config, agent: str) -> Config:

@@ -74,12 +74,15 @@ def table_markdown(summary: dict) -> str:
                          f"{r['train_wall_s'] / 60:.1f} min"))
         if "best" in r:
             lines.append(row("", "best kept", r["best"], "", "", ""))
-    lines += ["", "| agent | first training goal, iteration per round | training goals per round |",
-              "|---|---|---|"]
+    lines += ["", "| agent | first training goal, iteration per round | training goals per round | "
+              "first selection success >= 0.5, iteration per round | positive-return share of "
+              "the replay per round |", "|---|---|---|---|---|"]
     for r in summary["agents"].values():
         first = " ".join(str(g) if g >= 0 else "-" for g in r["first_goal_iteration"])
         lines.append(f"| {r['label']} | {first} | "
-                     f"{' '.join(f'{g:,}' for g in r['training_goals'])} |")
+                     f"{' '.join(f'{g:,}' for g in r['training_goals'])} | "
+                     f"{_per_round(r.get('first_select_iteration'), str)} | "
+                     f"{_per_round(r.get('replay_positive_share'), '{:.4f}'.format)} |")
     platforms = sorted({str(p) for r in summary["agents"].values()
                         for p in r["train_platforms"]})
     lines += ["", f"Trained on: {'; '.join(platforms)} (the CPU kind and JAX's version move "
@@ -98,8 +101,68 @@ def table_markdown(summary: dict) -> str:
         lines += ["", "last: the exploiter at the end of training (the paper's text). best kept: "
                   "the one that scored most in the selection episodes after each chunk (the "
                   "reference code's protocol), tested on the same test episodes."]
+    lines += _rmr_against_fifo_markdown(rmr_against_fifo(summary["agents"]))
     lines += _departures_markdown(summary.get("departures", {}), summary["agents"])
     return "\n".join(lines) + "\n"
+
+
+def _per_round(values, fmt) -> str:
+    """A column's values per round ("-": none; "n/a": a summary written before it)."""
+    if values is None:
+        return "n/a"
+    return " ".join("-" if v is None else fmt(v) for v in values)
+
+
+def rmr_against_fifo(agents: dict) -> dict | None:
+    """RMR in its own role, where the study holds both CE agents: per round CE + RMR's
+    test success less CE's (last and best kept) with their mean and standard deviation
+    over rounds (ddof 1; None for one round), and side by side each agent's first
+    iteration of selection success >= 0.5 and its replay's positive-return share."""
+    if "ce" not in agents or "ce-rmr" not in agents:
+        return None
+    fifo, rmr = agents["ce"], agents["ce-rmr"]
+
+    def less(a, b):
+        d = np.asarray(a["success_rate"]) - np.asarray(b["success_rate"])
+        return {"per_round": [round(float(v), 4) for v in d], "mean": round(float(d.mean()), 4),
+                "sd": round(float(d.std(ddof=1)), 4) if d.size > 1 else None}
+
+    out = {"last": less(rmr, fifo)}
+    if "best" in fifo and "best" in rmr:
+        out["best"] = less(rmr["best"], fifo["best"])
+    for name in ("first_select_iteration", "replay_positive_share"):
+        out[name] = {"fifo": fifo.get(name), "rmr": rmr.get(name)}
+    return out
+
+
+def _rmr_against_fifo_markdown(comparison: dict | None) -> list[str]:
+    """`rmr_against_fifo` as two tables: the differences, and the rounds side by side."""
+    if comparison is None:
+        return []
+    lines = ["", f"RMR less FIFO: {LABELS['ce-rmr']}'s test success minus {LABELS['ce']}'s "
+             "(sd: over the rounds):", "", "| model | per round | mean | sd |", "|---|---|---|---|"]
+    for model in ("last", "best"):
+        if model in comparison:
+            d = comparison[model]
+            sd = f"{d['sd']:.3f}" if d["sd"] is not None else "-"
+            lines.append(f"| {'best kept' if model == 'best' else model} | "
+                         f"{' '.join(f'{v:+.3f}' for v in d['per_round'])} | {d['mean']:+.3f} | {sd} |")
+    first, share = comparison["first_select_iteration"], comparison["replay_positive_share"]
+    rounds = len(comparison["last"]["per_round"])
+
+    def cell(values, i, fmt):
+        return "n/a" if values is None else ("never" if values[i] is None else fmt(values[i]))
+
+    lines += ["", "Per round, FIFO (CE) against RMR (CE + RMR): the first iteration whose "
+              "selection success reached 0.5 (never: it did not), and the share of memories "
+              "with a positive return in the replay at the end of training:", "",
+              "| round | first 0.5, FIFO | first 0.5, RMR | positive share, FIFO | "
+              "positive share, RMR |", "|---|---|---|---|---|"]
+    for i in range(rounds):
+        lines.append(f"| {i} | {cell(first['fifo'], i, str)} | {cell(first['rmr'], i, str)} | "
+                     f"{cell(share['fifo'], i, '{:.4f}'.format)} | "
+                     f"{cell(share['rmr'], i, '{:.4f}'.format)} |")
+    return lines
 
 
 def _departures_markdown(by_agent: dict, agents: dict) -> list[str]:

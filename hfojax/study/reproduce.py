@@ -19,6 +19,7 @@ from __future__ import annotations
 import os
 import time
 
+import jax
 import numpy as np
 
 from hfojax.errors import RunError, require_int
@@ -29,15 +30,20 @@ from hfojax.runs.evaluation import evaluate_run
 from hfojax.runs.files import (CHECKPOINT, EVALUATION, METRICS, copy_file, holds_run,
                                run_file_names)
 from hfojax.runs.metrics import read_metrics_rows
+from hfojax.runs.run import Run
 from hfojax.runs.sharding import select_devices
 from hfojax.study.fifo_prefix import (FIFO_PREFIX_FILES, fifo_prefix_reach, fifo_prefix_ready,
                                       read_fifo_prefix, share_fifo_prefix)
-from hfojax.study.report import LABELS, PAPER_TABLE1, read_metrics, tested, write_report
+from hfojax.study.report import (LABELS, PAPER_TABLE1, read_metrics, rmr_against_fifo, tested,
+                                 write_report)
 from hfojax.study.workers import StudyClock, cpu_groups, train_agent, train_in_workers
 
 # An agent without CE costs about half as much per iteration as one with it (no predictor,
 # no explorer): 57 against 109 ms for 5 vmapped rounds at `long` on one core (benchmarks/RESULTS.md).
 COST_WITHOUT_CE = 0.5
+# The selection success whose first reach the report gives per round: the paper's
+# "converges faster", FIFO (CE) against RMR (CE + RMR).
+SELECT_BAR = 0.5
 
 
 def _check_finished(metrics: dict[int, list[dict]], agent: str, train_iters: int) -> None:
@@ -151,6 +157,8 @@ def reproduce(preset: str, out: str, rounds: int = 5, episodes: int = 1000,
             "train_wall_s": _train_wall_s(metrics),
             "train_platforms": run_platforms(run_dir),
             "fifo_prefix_iterations": _fifo_prefix_iterations(task),
+            "first_select_iteration": _first_select_iteration(metrics),
+            "replay_positive_share": replay_positive_share(run_dir),
         }
         if config.select_episodes:
             best = evaluate_run(run_dir, episodes, model="best")
@@ -166,6 +174,7 @@ def reproduce(preset: str, out: str, rounds: int = 5, episodes: int = 1000,
     summary = {"preset": preset, "rounds": rounds, "test_episodes": episodes,
                "wall_s": round(wall, 1), "agents": results,
                "extends": {"study": extend, "iterations": extended} if extend else None,
+               "rmr_against_fifo": rmr_against_fifo(results),
                "departures": {a: [list(d) for d in departures(c)] for a, c in configs.items()}}
     write_report(out, summary, agents)
     log(f"wrote {out}/table1.md, table1.json and figures in {wall / 60:.1f} min")
@@ -175,6 +184,27 @@ def reproduce(preset: str, out: str, rounds: int = 5, episodes: int = 1000,
 def _fifo_prefix_iterations(task: dict) -> int:
     """The iterations CE took from CE + RMR's FIFO prefix (0: it trained alone)."""
     return branched_at(task["run_dir"]) if task.get("fifo_prefix_of") else 0
+
+
+def _first_select_iteration(metrics: dict[int, list[dict]],
+                            bar: float = SELECT_BAR) -> list[int | None]:
+    """Each round's first iteration whose selection success (metrics.csv's select_success,
+    after each chunk) reaches `bar`; None where none did (or no selection ran)."""
+    return [next((int(r["iteration"]) for r in metrics[s]
+                  if r["select_success"] not in ("", None) and float(r["select_success"]) >= bar),
+                 None) for s in sorted(metrics)]
+
+
+def replay_positive_share(run_dir: str) -> list[float | None]:
+    """Each round's share of positive-return memories (mc_return > 0) over the memories its
+    ring stores at the run's last checkpoint (the stored part read as
+    `Learner.replay_mean_return` reads it; None where it stores none)."""
+    run = Run.open(run_dir)
+    state, _, _ = run.load()
+    sizes = np.asarray(jax.vmap(run.learner.buffer.size)(state.replay))
+    returns = np.asarray(state.replay.storage["mc_return"])  # [seeds, capacity]
+    return [round(float(np.mean(ret[:size] > 0)), 4) if size else None
+            for ret, size in zip(returns, sizes)]
 
 
 def _training_goals(metrics: dict[int, list[dict]]) -> list[int]:
