@@ -61,8 +61,9 @@ def seeds_episodes(config: Config, episodes: int, one_by_one: bool = False):
     return jax.jit(jax.vmap(rollout, in_axes=(0, None, 0)))
 
 
-def _result(counts) -> dict:
-    """A result (`RESULT_KEYS`) of one seed's counts (`evaluation_episodes`)."""
+def result_of(counts) -> dict:
+    """A result (`RESULT_KEYS`) of one seed's counts (`evaluation_episodes`, or any rollout's
+    counts of the same form)."""
     rollout = summary(counts)
     return {mine: rollout[theirs] for theirs, mine in RESULT_KEYS.items()}
 
@@ -70,7 +71,8 @@ def _result(counts) -> dict:
 def evaluate(policy_params, config: Config, key, episodes: int) -> dict:
     """Greedy exploiter episodes in parallel: success rate, steps to goal, outcome shares.
     `policy_params`: `Learner.policy_params` (P-DDPG: the actor's parameters)."""
-    return _result(evaluation_episodes(config, episodes)(key, env_params(config), policy_params))
+    return result_of(evaluation_episodes(config, episodes)(key, env_params(config),
+                                                           policy_params))
 
 
 def evaluate_seeds(policy_params, config: Config, keys, episodes: int) -> list[dict]:
@@ -78,4 +80,4 @@ def evaluate_seeds(policy_params, config: Config, keys, episodes: int) -> list[d
     keys[s]: the same numbers as `evaluate` of each seed alone."""
     counts = seeds_episodes(config, episodes, one_by_one=True)(keys, env_params(config),
                                                                 policy_params)
-    return [_result(jax.tree.map(lambda x: x[s], counts)) for s in range(keys.shape[0])]
+    return [result_of(jax.tree.map(lambda x: x[s], counts)) for s in range(keys.shape[0])]

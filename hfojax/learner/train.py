@@ -323,13 +323,23 @@ class Learner:
         }
         return new_state, metrics
 
+    def _stored_returns(self, state: TrainingState):
+        """(the ring's Monte Carlo returns, which slots hold a memory, how many do)."""
+        size = self.buffer.size(state.replay)
+        return (state.replay.storage["mc_return"],
+                jnp.arange(self.config.replay_capacity) < size, size)
+
     def replay_mean_return(self, state: TrainingState) -> jax.Array:
         """Mean Monte Carlo return of the stored memories (what RMR keeps); read
         once per chunk by the host, not every iteration (it sums the whole replay)."""
-        size = self.buffer.size(state.replay)
-        stored = jnp.arange(self.config.replay_capacity) < size
-        returns = jnp.where(stored, state.replay.storage["mc_return"], 0.0)
-        return jnp.sum(returns) / jnp.maximum(size, 1)
+        returns, stored, size = self._stored_returns(state)
+        return jnp.sum(jnp.where(stored, returns, 0.0)) / jnp.maximum(size, 1)
+
+    def replay_positives(self, state: TrainingState):
+        """(stored memories with a positive Monte Carlo return, stored memories); read by
+        the study after training."""
+        returns, stored, size = self._stored_returns(state)
+        return jnp.sum(stored & (returns > 0.0)), size
 
     # --- many iterations ---------------------------------------------------
     def run(self, state: TrainingState, start, n_iters: int):

@@ -14,6 +14,15 @@ from hfojax.runs.files import EVALUATION, atomic_write, remove_stale_temps
 from hfojax.runs.run import Run
 
 
+PER_SEED = ("success_rate", "steps_to_goal", "shares")  # an evaluation file's lists, by seed
+
+
+def per_seed_lists(per_seed: list[dict]) -> dict:
+    """An evaluation file's per-seed lists (`PER_SEED`) of each seed's result
+    (`hfojax.learner.evaluation.result_of`)."""
+    return {k: [r[k] for r in per_seed] for k in PER_SEED}
+
+
 def evaluate_run(run_dir: str, episodes: int, seed: int = 1234, model: str = "last") -> dict:
     """Greedy test episodes of every seed's exploiter (`Run.exploiters`), all seeds in one
     program; writes evaluation.json or evaluation_best.json. Both models play the same
@@ -31,8 +40,6 @@ def evaluate_run(run_dir: str, episodes: int, seed: int = 1234, model: str = "la
         keys = jnp.stack([jax.random.PRNGKey(seed + s) for s in range(run.seeds)])
         per_seed = evaluate_seeds(actors, run.config, keys, episodes)
     result = {"model": model, "iteration": it, "episodes": episodes,
-              "success_rate": [r["success_rate"] for r in per_seed],
-              "steps_to_goal": [r["steps_to_goal"] for r in per_seed],
-              "shares": [r["shares"] for r in per_seed], **extra}
+              **per_seed_lists(per_seed), **extra}
     atomic_write(os.path.join(run_dir, EVALUATION[model]), json.dumps(result, indent=1).encode())
     return result

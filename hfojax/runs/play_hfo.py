@@ -26,10 +26,10 @@ import jax
 import jax.numpy as jnp
 
 from hfojax.env import actions
-from hfojax.env.rollout import summary
 from hfojax.env.wrappers import hfo_server
 from hfojax.errors import INT32_MAX, InputError, require_int
-from hfojax.learner.evaluation import greedy_policy
+from hfojax.learner.evaluation import greedy_policy, result_of
+from hfojax.runs.evaluation import per_seed_lists
 from hfojax.runs.files import atomic_write
 from hfojax.runs.run import Run
 
@@ -85,14 +85,13 @@ def play_run(run_dir: str, hfo_dir: str, port: int, episodes: int, model: str = 
             print(f"hfojax: seed {s}: {episodes} episodes on HFO at {host}:{port}",
                   file=sys.stderr)
             params = jax.tree.map(lambda x, s=s: x[s], actors)
-            per_seed.append(summary(hfo_server.play(
-                env, api, lambda obs, params=params: act(params, jnp.asarray(obs)), episodes)))
+            counts = hfo_server.play(
+                env, api, lambda obs, params=params: act(params, jnp.asarray(obs)), episodes)
+            per_seed.append({**result_of(counts), "invalid_actions": int(counts["invalid_actions"])})
     finally:
         hfo_server.quit_server(env, api)
     result = {"model": model, "iteration": iteration, "episodes": episodes, "seeds": seeds,
-              "success_rate": [r["goal_rate"] for r in per_seed],
-              "steps_to_goal": [r["steps_per_goal"] for r in per_seed],
-              "shares": [r["shares"] for r in per_seed],
+              **per_seed_lists(per_seed),
               "invalid_actions": [r["invalid_actions"] for r in per_seed],
               **{k: [v[s] for s in seeds] if isinstance(v, list) else v
                  for k, v in extra.items()},

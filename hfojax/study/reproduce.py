@@ -197,14 +197,12 @@ def _first_select_iteration(metrics: dict[int, list[dict]],
 
 def replay_positive_share(run_dir: str) -> list[float | None]:
     """Each round's share of positive-return memories (mc_return > 0) over the memories its
-    ring stores at the run's last checkpoint (the stored part read as
-    `Learner.replay_mean_return` reads it; None where it stores none)."""
+    ring stores at the run's last checkpoint (`Learner.replay_positives`; None where it
+    stores none)."""
     run = Run.open(run_dir)
     state, _, _ = run.load()
-    sizes = np.asarray(jax.vmap(run.learner.buffer.size)(state.replay))
-    returns = np.asarray(state.replay.storage["mc_return"])  # [seeds, capacity]
-    return [round(float(np.mean(ret[:size] > 0)), 4) if size else None
-            for ret, size in zip(returns, sizes)]
+    positives, sizes = jax.device_get(jax.jit(jax.vmap(run.learner.replay_positives))(state))
+    return [round(int(p) / int(n), 4) if n else None for p, n in zip(positives, sizes)]
 
 
 def _training_goals(metrics: dict[int, list[dict]]) -> list[int]:
