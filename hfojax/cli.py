@@ -87,26 +87,40 @@ def _resumed_config(run_dir: str, args):
 
 
 def cmd_train(args) -> int:
-    from hfojax.runs.config_record import read_config
+    from hfojax.runs import processes
+    from hfojax.runs.config_record import seed_slice
     from hfojax.runs.files import holds_run
     from hfojax.runs.run import Run
 
+    if args.coordinator:  # before JAX is first used
+        processes.join(args.coordinator, args.num_processes, args.process_id)
+    elif args.num_processes is not None or args.process_id is not None:
+        raise CliError("--num-processes and --process-id go with --coordinator HOST:PORT")
+    devices = args.devices or ("all" if processes.count() > 1 else 1)
     if args.resume:
-        if args.seeds is not None or args.seed is not None:
-            raise CliError("--resume takes the seeds of the run it resumes: no --seeds or --seed")
-        _, seeds, seed = read_config(args.resume)
-        return Run(_resumed_config(args.resume, args), args.resume, seeds, seed,
-                           args.devices).train(resume=True)
+        if args.seeds is not None or args.seed is not None or args.seed_slice is not None:
+            raise CliError("--resume takes the seeds of the run it resumes: no --seeds, "
+                           "--seed or --seed-slice")
+        return Run.open(args.resume, _resumed_config(args.resume, args),
+                        devices).train(resume=True)
     if not args.out:
         raise CliError("train needs --out DIR (or --resume DIR)")
     args.agent, args.preset = args.agent or "ce-rmr", args.preset or "quick"
     config = _config_from(args)
-    if holds_run(args.out):
-        raise CliError(f"{args.out} already holds a run; use --resume {args.out} or another --out")
     seeds, seed = args.seeds or 1, args.seed or 0
-    run = Run(config, args.out, seeds, seed, args.devices)  # checks --devices
+    held = seed_slice(args.seed_slice, seeds)
+    # every process looks before any writes (any_process waits for all)
+    if processes.any_process(holds_run(args.out)):
+        raise CliError(f"{args.out} already holds a run; use --resume {args.out} or another --out")
+    run = Run(config, args.out, seeds, seed, devices, held)  # checks --devices
     run.require_memory()
-    print(f"training {seeds} seed(s) of {config.agent} ({config.preset}) into {args.out}")
+    if processes.is_writer():
+        which = (f"{seeds} seed(s)" if held is None else
+                 f"seeds {held[0]} to {held[1] - 1} of {seeds}")
+        padding = ("" if run.placement.padded == 0 else
+                   f" ({run.placement.padded} padding seed(s) beside them over "
+                   f"{run.mesh.size} devices, their results dropped)")
+        print(f"training {which} of {config.agent} ({config.preset}) into {args.out}{padding}")
     return run.train()
 
 
@@ -213,8 +227,19 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--resume", metavar="DIR",
                    help="continue a run from its last checkpoint; with --set train_iters=N, "
                         "train it to N iterations")
-    p.add_argument("--devices", default=1, metavar="all|N",
-                   help="shard the seeds (or, for one seed, the environments) over devices")
+    p.add_argument("--seed-slice", metavar="A:B",
+                   help="train seeds A to B-1 of --seeds N alone, their metrics rows numbered "
+                        "as in the whole run; its numbers bit for bit where each device "
+                        "computes as many seeds at once as there")
+    p.add_argument("--devices", default=None, metavar="all|N",
+                   help="shard the seeds (or, for one seed, the environments) over devices "
+                        "(default 1; over several processes 'all', and N takes N/P of each)")
+    p.add_argument("--coordinator", metavar="HOST:PORT|auto",
+                   help="one run over several processes (hosts): process 0's address, the "
+                        "same in every process's command; 'auto': JAX's cluster detection "
+                        "(SLURM, Open MPI)")
+    p.add_argument("--num-processes", type=_positive, help="with --coordinator HOST:PORT")
+    p.add_argument("--process-id", type=int, help="this process's, 0 to --num-processes - 1")
     p.set_defaults(func=cmd_train)
 
     p = sub.add_parser("evaluate", help="greedy test episodes of a run's exploiters")

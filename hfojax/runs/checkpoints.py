@@ -15,28 +15,35 @@ from flax import serialization
 
 from hfojax.errors import InputError, RunError
 from hfojax.learner.config import Config, from_dict
-from hfojax.runs import serialize
+from hfojax.runs import processes, serialize
 from hfojax.runs.checksums import CheckedFiles
 from hfojax.runs.config_record import EXTENDABLE, config_diff
 from hfojax.runs.files import CHECKPOINT, CHECKSUMS, CONFIG
 
 
 class Checkpoints:
-    """The checkpoint files of the run of `config`, `seeds` and base `seed` in `run_dir`."""
+    """The checkpoint files of the run of `config`, `seeds` and base `seed` in `run_dir`,
+    which holds seeds `seed_slice` = (A, B) of them (A to B - 1; None: all)."""
 
-    def __init__(self, run_dir: str, config: Config, seeds: int, seed: int):
-        self.run_dir, self.config, self.seeds, self.seed = run_dir, config, seeds, seed
+    def __init__(self, run_dir: str, config: Config, seeds: int, seed: int,
+                 seed_slice: tuple[int, int] | None = None):
+        self.run_dir, self.config, self.seed, self.seed_slice = run_dir, config, seed, seed_slice
+        self.total_seeds = seeds
+        self.seeds = seeds if seed_slice is None else seed_slice[1] - seed_slice[0]  # held
         self.files = CheckedFiles(run_dir)
 
     def record(self, iteration: int) -> dict:
         """What checksums.json keeps beside a file's SHA-256: its iteration and the run it
         belongs to, which a reader checks (`_require_written_for`)."""
-        return {"iteration": int(iteration), "seeds": self.seeds, "seed": self.seed,
-                "config": dataclasses.asdict(self.config)}
+        sliced = {} if self.seed_slice is None else {"seed_slice": list(self.seed_slice)}
+        return {"iteration": int(iteration), "seeds": self.total_seeds, "seed": self.seed,
+                **sliced, "config": dataclasses.asdict(self.config)}
 
     def write(self, name: str, data, iteration: int) -> None:
-        """`data` (buffers) as the file `name` of `iteration`, verified (`CheckedFiles.write`)."""
-        self.files.write(name, data, self.record(iteration))
+        """`data` (buffers, of host arrays) as the file `name` of `iteration`, verified
+        (`CheckedFiles.write`); by the writing process alone (`processes.is_writer`)."""
+        if processes.is_writer():
+            self.files.write(name, data, self.record(iteration))
 
     def save(self, state, iteration: int, first_goal) -> None:
         """The checkpoint of `iteration`, verified on disk before it replaces the last one."""
@@ -88,8 +95,10 @@ class Checkpoints:
             raise RunError(f"{self.files.path(CHECKSUMS)}: the config recorded for {name} is "
                            f"not a valid one ({exc})") from None
         diff = config_diff(written, self.config, ignore=EXTENDABLE)
-        diff += [f"{k}: {record.get(k)!r} -> {getattr(self, k)!r}" for k in ("seeds", "seed")
-                 if record.get(k) != getattr(self, k)]
+        mine = {"seeds": self.total_seeds, "seed": self.seed,
+                "seed_slice": None if self.seed_slice is None else list(self.seed_slice)}
+        diff += [f"{k}: {record.get(k)!r} -> {v!r}" for k, v in mine.items()
+                 if record.get(k) != v]
         if diff:
             raise RunError(f"{os.path.join(self.run_dir, CONFIG)} does not describe the run "
                            f"that {name} was written for ({'; '.join(diff)}: the checkpoint's "

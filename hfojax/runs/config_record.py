@@ -16,7 +16,7 @@ from collections.abc import Callable
 import jax
 
 from hfojax import __version__
-from hfojax.errors import RunError
+from hfojax.errors import InputError, RunError
 from hfojax.learner.config import Config, from_dict
 from hfojax.runs.files import CONFIG, atomic_write, read_text, require_dir
 
@@ -61,6 +61,28 @@ def cpu_kind(cpuinfo: str = "/proc/cpuinfo") -> str:
 def read_config(run_dir: str) -> tuple[Config, int, int]:
     """(config, seeds, base seed) of a run directory; RunError if it is not one."""
     return parse_meta(run_dir, read_meta(run_dir))
+
+
+def seed_slice(text_or_pair, seeds: int) -> tuple[int, int] | None:
+    """`--seed-slice A:B` (or a pair) of a run of `seeds` seeds as (A, B), seeds A to
+    B - 1; None for all of them; InputError naming the flag and the range."""
+    if text_or_pair is None:
+        return None
+    try:
+        a, b = (text_or_pair.split(":") if isinstance(text_or_pair, str) else text_or_pair)
+        a, b = int(a), int(b)
+    except (TypeError, ValueError):
+        a = b = None
+    if a is None or not 0 <= a < b <= seeds:
+        raise InputError(f"--seed-slice {text_or_pair!r}: expected A:B with 0 <= A < B <= "
+                         f"{seeds} (--seeds): seeds A to B - 1")
+    return None if (a, b) == (0, seeds) else (a, b)
+
+
+def read_seed_slice(run_dir: str) -> tuple[int, int] | None:
+    """The seeds a run directory holds of its `seeds` (config.json's `seed_slice`)."""
+    meta = read_meta(run_dir)
+    return seed_slice(meta.get("seed_slice"), int(meta.get("seeds", 0)))
 
 
 def run_platforms(run_dir: str) -> list:
@@ -120,13 +142,16 @@ def branched_at(run_dir: str) -> int:
 
 
 def write_config(run_dir: str, config: Config, seeds: int, seed: int,
-                 kept: dict | None = None) -> None:
+                 kept: dict | None = None, seeds_held: tuple[int, int] | None = None) -> None:
     """config.json, on this platform; `kept`: a stored config.json whose KEPT_META
-    fields stay (a branch's origin, the platform it started on and its changes)."""
+    fields stay (a branch's origin, the platform it started on and its changes);
+    `seeds_held`: the seed slice (A, B) the run trains, where not all `seeds`."""
     path = os.path.join(run_dir, CONFIG)
     os.makedirs(run_dir, exist_ok=True)
+    sliced = {} if seeds_held is None else {"seed_slice": list(seeds_held)}
     meta = {"format_version": FORMAT_VERSION, "hfojax": __version__, "seeds": seeds,
-            "seed": seed, "config": dataclasses.asdict(config), "platform": platform()}
+            **sliced, "seed": seed, "config": dataclasses.asdict(config),
+            "platform": platform()}
     meta.update({k: v for k, v in (kept or {}).items() if k in KEPT_META})
     atomic_write(path, json.dumps(meta, indent=1).encode())
 
@@ -146,15 +171,19 @@ def note_platform(run_dir: str, meta: dict, iteration: int, log: Callable[[str],
     return True
 
 
-def check_resumable(run_dir: str, config: Config, seeds: int, seed: int) -> tuple[Config, dict]:
+def check_resumable(run_dir: str, config: Config, seeds: int, seed: int,
+                    seeds_held: tuple[int, int] | None = None) -> tuple[Config, dict]:
     """The stored config and config.json as stored; RunError unless the run directory
-    holds this config, seeds and base seed. Only `train_iters` and the preset's name
-    may differ (EXTENDABLE)."""
+    holds this config, seeds, base seed and seed slice. Only `train_iters` and the
+    preset's name may differ (EXTENDABLE)."""
     meta = read_meta(run_dir)
     stored, stored_seeds, stored_seed = parse_meta(run_dir, meta)
     diff = config_diff(stored, config, ignore=EXTENDABLE)
     if (stored_seeds, stored_seed) != (seeds, seed):
         diff.append(f"seeds, seed: {stored_seeds}, {stored_seed} -> {seeds}, {seed}")
+    stored_slice = seed_slice(meta.get("seed_slice"), stored_seeds)
+    if stored_slice != seeds_held:
+        diff.append(f"seed_slice: {stored_slice} -> {seeds_held}")
     if diff:
         raise RunError(f"{run_dir}: the config differs from the run's "
                        f"({'; '.join(diff)}); only train_iters may change on resume")

@@ -26,18 +26,20 @@ def per_seed_lists(per_seed: list[dict]) -> dict:
 def evaluate_run(run_dir: str, episodes: int, seed: int = 1234, model: str = "last") -> dict:
     """Greedy test episodes of every seed's exploiter (`Run.exploiters`), all seeds in one
     program; writes evaluation.json or evaluation_best.json. Both models play the same
-    test episodes' keys (seed s: PRNGKey(seed + s)), unlike the selection's."""
+    test episodes' keys (seed s: PRNGKey(seed + s), s numbered as in the whole run where
+    the run is a seed slice), unlike the selection's."""
     # checked before the checkpoint is read (make_episodes checks episodes again, later)
     episodes = require_int("episodes", episodes, 1, INT32_MAX)
     seed = require_int("seed", seed, 0, 2**32 - 1)
     run = Run.open(run_dir)
     # the goal episodes' steps are summed in an int32; seed s plays from PRNGKey(seed + s)
     require_int("episodes", episodes, 1, INT32_MAX // run.config.staging_window)
-    require_int("seed", seed, 0, 2**32 - run.seeds)
+    require_int("seed", seed, 0, 2**32 - run.total_seeds)
     remove_stale_temps(run_dir)
     with device_errors("--episodes, hidden, seeds"):
         actors, it, extra = run.exploiters(model)
-        keys = jnp.stack([jax.random.PRNGKey(seed + s) for s in range(run.seeds)])
+        keys = jnp.stack([jax.random.PRNGKey(seed + run.first_seed + s)
+                          for s in range(run.seeds)])
         per_seed = evaluate_seeds(actors, run.config, keys, episodes)
     result = {"model": model, "iteration": it, "episodes": episodes,
               **per_seed_lists(per_seed), **extra}

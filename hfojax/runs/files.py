@@ -1,7 +1,8 @@
 """A run directory's file names, its atomic writes, temp files and lock.
 
 A run directory holds
-  config.json   the Config (and hfojax's version); a resume refuses another one,
+  config.json   the Config (and hfojax's version), the seeds and base seed (and the
+                seed slice a run trains of them, `seed_slice`); a resume refuses another one,
                 except a new train_iters (to train longer); a branch (`Run.start_from`)
                 also records the run and iteration it started from, and its changes;
                 `platform` is where it was started (`config_record.platform`), and a

@@ -119,10 +119,12 @@ def _mean(x, mask):
     return float(np.sum(np.where(mask, x, 0.0)) / max(np.sum(mask), 1))
 
 
-def chunk_rows(metrics, start: int, n: int, c: Config, first_goal, wall: float):
+def chunk_rows(metrics, start: int, n: int, c: Config, first_goal, wall: float,
+               first_seed: int = 0):
     """metrics.csv's rows of a chunk of `n` iterations from `start` (one per seed, from its
     outputs `metrics`) and the seeds' first goal iterations after it; `wall`: the
-    training's seconds since iteration 0."""
+    training's seconds since iteration 0; `first_seed`: the number of the first seed
+    (a seed slice's rows are numbered as in the whole run)."""
     rows = []
     first_goal = first_goal.copy()
     for s in range(metrics["episodes"].shape[0]):
@@ -133,7 +135,7 @@ def chunk_rows(metrics, start: int, n: int, c: Config, first_goal, wall: float):
             first_goal[s] = start + int(np.argmax(metrics["goals"][s] > 0))
         upd = np.asarray(metrics["updated"][s])
         rows.append({
-            "seed": s, "chunk": (start + n - 1) // c.chunk_iters, "iteration": start + n,
+            "seed": first_seed + s, "chunk": (start + n - 1) // c.chunk_iters, "iteration": start + n,
             "env_steps": (start + n) * c.n_envs, "episodes": episodes, "goals": goals,
             "goal_rate": round(goals / max(episodes, 1), 5),
             "outs": int(metrics["outs"][s].sum()), "timeouts": int(metrics["timeouts"][s].sum()),

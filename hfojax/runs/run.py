@@ -32,7 +32,7 @@ from hfojax.errors import INT32_MAX, RunError, device_errors, require_int
 from hfojax.learner import replay
 from hfojax.learner.config import Config
 from hfojax.learner.train import Learner
-from hfojax.runs import memory, sharding
+from hfojax.runs import config_record, memory, processes, sharding
 from hfojax.runs.checkpoints import Checkpoints
 from hfojax.runs.checksums import note
 from hfojax.runs.config_record import (check_resumable, config_diff, note_platform,
@@ -50,29 +50,49 @@ AfterCheckpoint = Callable[["Run", int, np.ndarray], None]
 class Run:
     """Chunked training of `seeds` independent seeds of one config, in one vmapped program."""
 
-    def __init__(self, config: Config, run_dir: str, seeds: int, seed: int = 0, devices=1):
+    def __init__(self, config: Config, run_dir: str, seeds: int, seed: int = 0, devices=1,
+                 seed_slice: tuple[int, int] | None = None):
+        """`seeds` seeds from base `seed` (seed i: `split(PRNGKey(seed), seeds)[i]`), or of
+        them `seed_slice` = (A, B), seeds A to B - 1 alone, to the same numbers as in the
+        whole run; over `devices` ("all" or a count; over several processes, see
+        `hfojax.runs.processes`)."""
         self.config, self.run_dir = config, run_dir
-        self.seeds = require_int("seeds", seeds, 1, INT32_MAX)
+        self.total_seeds = require_int("seeds", seeds, 1, INT32_MAX)
         self.seed = require_int("seed", seed, 0, 2**32 - 1)  # PRNGKey's
-        self.checkpoints = Checkpoints(run_dir, config, self.seeds, self.seed)
+        self.seed_slice = config_record.seed_slice(seed_slice, self.total_seeds)
+        self.first_seed, stop = self.seed_slice or (0, self.total_seeds)
+        self.seeds = stop - self.first_seed  # the seeds this run trains
+        self.checkpoints = Checkpoints(run_dir, config, self.total_seeds, self.seed,
+                                       self.seed_slice)
         self.files = self.checkpoints.files
         self._shapes, self._programs = None, {}
-        self.mesh = sharding.make_mesh(devices) if str(devices) != "1" else None
+        self.placement = sharding.Placement(devices, self.seeds, config.n_envs)
+        self.mesh = self.placement.mesh
         self.learner = Learner(config)
         self._chunk = jax.jit(jax.vmap(self.learner.run, in_axes=(0, None, None)),
                               static_argnums=2, donate_argnums=0)
         self._replay_mean_return = jax.jit(jax.vmap(self.learner.replay_mean_return))
-        self.selection = Selection(self.learner, self.checkpoints, self.state_shapes)
+        self.selection = Selection(self.learner, self.checkpoints, self.state_shapes,
+                                   self.split, self.placement)
 
     @classmethod
-    def open(cls, run_dir: str) -> Run:
-        """The Run of an existing run directory, as its config.json describes it."""
-        config, seeds, seed = read_config(run_dir)
-        return cls(config, run_dir, seeds, seed)
+    def open(cls, run_dir: str, config: Config | None = None, devices=1) -> Run:
+        """The Run of an existing run directory, as its config.json describes it (or with
+        `config`, which a resume checks against it)."""
+        stored, seeds, seed = read_config(run_dir)
+        return cls(config or stored, run_dir, seeds, seed, devices,
+                   config_record.read_seed_slice(run_dir))
 
     # --- state and files ----------------------------------------------------
+    def split(self, key):
+        """`key` split into this run's seeds' keys: rows A to B - 1 of its split into all
+        the run's seeds (`seed_slice`), so that a slice draws as the whole run does."""
+        keys = jax.random.split(key, self.total_seeds)
+        return keys if self.seed_slice is None else keys[self.first_seed:self.first_seed
+                                                         + self.seeds]
+
     def keys(self):
-        return jax.random.split(jax.random.PRNGKey(self.seed), self.seeds)
+        return self.split(jax.random.PRNGKey(self.seed))
 
     def state_shapes(self):
         """ShapeDtypeStructs of every seed's training state (nothing allocated, at any size)."""
@@ -83,27 +103,29 @@ class Run:
     def require_memory(self) -> None:
         """RunError where the run cannot fit in this machine's memory, before anything is
         allocated or compiled (`memory.require_memory`)."""
-        memory.require_memory(memory.memory_parts(self.state_shapes(), self.config, self.seeds),
-                              self.config, self.seeds, 1 if self.mesh is None else self.mesh.size)
+        slots = self.placement.slots
+        memory.require_memory(memory.memory_parts(self.state_shapes(), self.config, slots),
+                              self.config, slots, 1 if self.mesh is None else self.mesh.size)
 
     def fresh_state(self):
         return self.place(jax.jit(jax.vmap(self.learner.init))(self.keys()))
 
     def place(self, state):
-        """Shard the state over the devices: by seed, or by environment for one seed."""
-        if self.mesh is None:
-            return state
-        if self.seeds == 1:
-            return sharding.shard_envs(state, self.mesh, self.config.n_envs)
-        return sharding.shard_seeds(state, self.mesh)
+        """The state on the devices (`sharding.Placement`): by seed, or by environment for
+        one seed."""
+        return self.placement.place(state)
 
     def write_config(self, kept: dict | None = None) -> None:
-        """config.json of this run (`config_record.write_config`), `kept`'s KEPT_META kept."""
-        write_config(self.run_dir, self.config, self.seeds, self.seed, kept)
+        """config.json of this run (`config_record.write_config`), `kept`'s KEPT_META kept;
+        by the writing process alone."""
+        if processes.is_writer():
+            write_config(self.run_dir, self.config, self.total_seeds, self.seed, kept,
+                         self.seed_slice)
 
     def save(self, state, iteration: int, first_goal) -> None:
-        """The checkpoint of `iteration`, verified on disk before it replaces the last one."""
-        self.checkpoints.save(state, iteration, first_goal)
+        """The checkpoint of `iteration`, gathered from the devices of every process (each
+        calls this) and written by one, verified on disk before it replaces the last one."""
+        self.checkpoints.save(self.placement.to_host(state), iteration, first_goal)
 
     def load(self, name: str = CHECKPOINT, log: Callable[[str], None] = note):
         """(state, iteration, first_goal) of the last good checkpoint (or of the checkpoint
@@ -168,14 +190,20 @@ class Run:
         KeyboardInterrupt at once. A non-finite quantity returns 3 before its chunk is
         written, keeping the last good checkpoint. A resume of a run stopped before its
         first checkpoint starts it from its config.json; a start where a checkpoint is is
-        refused.
+        refused. Over several processes each calls this; process 0 alone writes, logs and
+        holds the directory's lock, and all stop at the same chunk.
         """
         self.require_memory()
+        writer = processes.is_writer()
         if not resume:
             os.makedirs(self.run_dir, exist_ok=True)
+        if not writer:
+            log = progress = lambda *args: None
         progress = progress or (lambda record: log(progress_line(record)))
-        with exclusive(self.run_dir), device_errors(memory.SIZE_FIELDS):
-            remove_stale_temps(self.run_dir, log=log)
+        lock = exclusive(self.run_dir) if writer else contextlib.nullcontext()
+        with lock, device_errors(memory.SIZE_FIELDS):
+            if writer:
+                remove_stale_temps(self.run_dir, log=log)
             return self._train(resume, log, max_chunks, progress,
                                after_checkpoint or (lambda run, iteration, first_goal: None))
 
@@ -183,8 +211,9 @@ class Run:
         """(state, iteration, first goals, episodes and wall seconds of the metrics rows
         kept, whether a checkpoint was resumed): the last good checkpoint's or a fresh one."""
         c, metrics = self.config, os.path.join(self.run_dir, METRICS)
+        writer, held = processes.is_writer(), (self.total_seeds, self.seed, self.seed_slice)
         if resume and not self.files.exists(CHECKPOINT):
-            check_resumable(self.run_dir, c, self.seeds, self.seed)
+            check_resumable(self.run_dir, c, *held)
             log(f"{self.run_dir} has no checkpoint yet (it stopped in its first chunk): "
                 f"training it from iteration 0, as its {CONFIG} says")
             resume = False
@@ -193,13 +222,17 @@ class Run:
                            f"train into another directory")
         if not resume:
             self.write_config()
-            truncate_metrics(metrics, 0)  # rows of a first chunk that reached no checkpoint
+            if writer:
+                truncate_metrics(metrics, 0)  # rows of a first chunk that reached no checkpoint
             return self.fresh_state(), 0, np.full(self.seeds, -1, np.int64), 0, 0.0, False
-        stored, meta = check_resumable(self.run_dir, c, self.seeds, self.seed)
+        stored, meta = check_resumable(self.run_dir, c, *held)
         state, it, first_goal = self.load(log=log)
+        processes.require_same(it, "checkpoints (iterations)")
         if c.train_iters < it:
             raise RunError(f"Config.train_iters = {c.train_iters}: the run is at "
                            f"iteration {it}, it cannot be shortened")
+        if not writer:
+            return state, it, first_goal, 0, 0.0, True
         earlier = truncate_metrics(metrics, it)  # first: a metrics.csv it refuses changes nothing
         meta = {"platform": None, **meta}  # older runs: platform unknown
         moved = note_platform(self.run_dir, meta, it, log)
@@ -233,15 +266,22 @@ class Run:
             best = self.selection.load(log) if kept else self.selection.fresh(state)
         t0, it0, chunks, total_episodes, compiling = time.perf_counter(), it, 0, 0, 0.0
         with _stop_on_signals(log) as stop:
-            while it < c.train_iters and stop["signal"] is None:
+            # every process stops where any was asked to (`processes.any_process`)
+            halted = False
+            while it < c.train_iters:
+                if processes.any_process(stop["signal"] is not None):
+                    halted = True
+                    break
                 n = min(c.chunk_iters, c.train_iters - it)
                 program, seconds = self._compiled(state, it, n, log)
                 compiling += seconds
-                if stop["signal"] is not None:
+                if processes.any_process(stop["signal"] is not None):
+                    halted = True
                     break  # stopped while compiling: nothing to checkpoint
                 new_state, metrics = program(state, jnp.int32(it))
-                metrics = jax.device_get(_ready(metrics))
-                metrics["replay_mean_return"] = np.asarray(self._replay_mean_return(new_state))
+                metrics = self.placement.to_host(_ready(metrics))
+                metrics["replay_mean_return"] = self.placement.to_host(
+                    self._replay_mean_return(new_state))
                 new_best = best
                 if best is not None:
                     new_best, metrics["select_success"] = self.selection.select(new_state,
@@ -255,11 +295,13 @@ class Run:
                     return 3
                 state, best = new_state, new_best
                 rows, first_goal = chunk_rows(metrics, it, n, c, first_goal,
-                                              wall_before + time.perf_counter() - t0)
+                                              wall_before + time.perf_counter() - t0,
+                                              self.first_seed)
                 it += n
                 chunks += 1
                 total_episodes += sum(r["episodes"] for r in rows)
-                append_metrics(os.path.join(self.run_dir, METRICS), rows)
+                if processes.is_writer():
+                    append_metrics(os.path.join(self.run_dir, METRICS), rows)
                 if best is not None:
                     self.selection.save(best)
                 self.save(state, it, first_goal)
@@ -270,7 +312,7 @@ class Run:
                                          total_episodes, done))
                 if max_chunks is not None and chunks >= max_chunks:
                     break
-        if stop["signal"] is not None:
+        if halted:
             log(f"stopped at iteration {it}; resume with: hfojax train --resume {self.run_dir}")
         return 0
 

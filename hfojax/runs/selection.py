@@ -18,16 +18,21 @@ from hfojax.runs import serialize
 from hfojax.runs.checkpoints import Checkpoints
 from hfojax.runs.checksums import CheckedFiles, note
 from hfojax.runs.files import BEST
+from hfojax.runs.sharding import Placement
 
 SELECT_STREAM = 0x5E1EC7  # folded into the base seed: selection keys apart from training's
 
 
 class Selection:
     """The best model of the run whose files are `checkpoints`, trained by `learner`;
-    `state_shapes`: a callable giving its training state's ShapeDtypeStructs."""
+    `state_shapes`: a callable giving its training state's ShapeDtypeStructs; `split`: a
+    key's split into the run's seeds' keys; `placement`: where the run's seeds live (the
+    best actors are kept there, the rest on the host)."""
 
-    def __init__(self, learner: Learner, checkpoints: Checkpoints, state_shapes: Callable):
+    def __init__(self, learner: Learner, checkpoints: Checkpoints, state_shapes: Callable,
+                 split: Callable, placement: Placement):
         self.learner, self.checkpoints, self.state_shapes = learner, checkpoints, state_shapes
+        self.split, self.placement = split, placement
         self.config, self.seeds, self.seed = checkpoints.config, checkpoints.seeds, checkpoints.seed
         if self.config.select_episodes:
             self._select_episodes = seeds_episodes(self.config, self.config.select_episodes)
@@ -49,17 +54,20 @@ class Selection:
         key = jax.random.fold_in(jax.random.fold_in(jax.random.PRNGKey(self.seed), SELECT_STREAM),
                                  iteration)
         current = self.policy_params(state)
-        counts = self._select_episodes(jax.random.split(key, self.seeds), self.learner.params,
-                                       current)
-        success = (np.asarray(counts["outcomes"])[:, GOAL] / self.config.select_episodes
-                   ).astype(np.float32)
+        counts = self._select_episodes(self.placement.pad(self.split(key)),
+                                       self.learner.params, current)
+        success = (self.placement.to_host(counts["outcomes"])[:, GOAL]
+                   / self.config.select_episodes).astype(np.float32)
         better = success >= best["success"]
-        actor_params = select_rows(jnp.asarray(better), current, best["actor_params"])
+        actor_params = select_rows(self.placement.pad(jnp.asarray(better)), current,
+                                   best["actor_params"])
         return _best(actor_params, np.where(better, success, best["success"]),
                      np.where(better, iteration, best["iteration"]), iteration), success
 
     def save(self, best: dict) -> None:
-        self.checkpoints.write(BEST, serialize.to_chunks(best), best["last_iteration"])
+        """best.msgpack, its actors gathered to the host (every process calls this)."""
+        host = {**best, "actor_params": self.placement.to_host(best["actor_params"])}
+        self.checkpoints.write(BEST, serialize.to_chunks(host), best["last_iteration"])
 
     def copy(self, source: str, log: Callable[[str], None] = note) -> None:
         """`source` (another run's best model file), read verified, as this run's best.msgpack."""
@@ -78,7 +86,8 @@ class Selection:
         target = _best(jax.eval_shape(self.policy_params, self.state_shapes()),
                        np.zeros(self.seeds, np.float32), np.zeros(self.seeds, np.int64), 0)
         best = self.checkpoints.restore(BEST, target, log)
-        best["actor_params"] = jax.tree.map(jnp.asarray, best["actor_params"])
+        best["actor_params"] = self.placement.place_rows(
+            jax.tree.map(jnp.asarray, best["actor_params"]))
         return best
 
 
