@@ -177,7 +177,7 @@ def _departures_markdown(by_agent: dict, agents: dict) -> list[str]:
     lines = ["", "Departures from the paper's settings (the `paper` preset):", "",
              "| field | here | paper | agents | why |", "|---|---|---|---|---|"]
     for (name, value, paper, why), labels in rows.items():
-        who = "all" if len(labels) == len(agents) else ", ".join(labels)
+        who = "all" if len(labels) == len(agents) else "; ".join(labels)
         lines.append(f"| `{name}` | {value} | {paper} | {who} | {why} |")
     return lines
 

@@ -42,7 +42,7 @@ def test_each_agent_trains_to_its_own_length_and_its_departure_is_listed(study):
         found = {d[0]: d for d in table["departures"][agent]}
         assert found["train_iters"][1] == n and found["train_iters"][3] == WHY
     text = Path(study, "table1.md").read_text()
-    assert f"| `train_iters` | 80 | 78125 | DDPG + CE, DDPG + CE + RMR | {WHY} |" in text
+    assert f"| `train_iters` | 80 | 78125 | DDPG + CE; DDPG + CE + RMR | {WHY} |" in text
     assert f"| `train_iters` | 40 | 78125 | DDPG | {WHY} |" in text
 
 

@@ -68,7 +68,7 @@ def test_table_gives_training_goals_first_goals_and_the_departures(reproduced):
     fields = {d[0]: d for d in table["departures"]["ce-rmr"]}
     assert fields["novelty_features"][1:3] == ["unturned", "all"]
     assert "novelty_features" not in {d[0] for d in table["departures"]["ddpg"]}  # no curiosity
-    assert "| `novelty_features` | 'unturned' | 'all' | DDPG + CE, DDPG + CE + RMR |" in text
+    assert "| `novelty_features` | 'unturned' | 'all' | DDPG + CE; DDPG + CE + RMR |" in text
     assert "--set novelty_features=all" in text
 
 
