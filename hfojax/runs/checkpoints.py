@@ -17,7 +17,7 @@ from hfojax.errors import InputError, RunError
 from hfojax.learner.config import Config, from_dict
 from hfojax.runs import processes, serialize
 from hfojax.runs.checksums import CheckedFiles
-from hfojax.runs.config_record import EXTENDABLE, config_diff
+from hfojax.runs.config_record import EXTENDABLE, config_diff, slice_record
 from hfojax.runs.files import CHECKPOINT, CHECKSUMS, CONFIG
 
 
@@ -35,9 +35,8 @@ class Checkpoints:
     def record(self, iteration: int) -> dict:
         """What checksums.json keeps beside a file's SHA-256: its iteration and the run it
         belongs to, which a reader checks (`_require_written_for`)."""
-        sliced = {} if self.seed_slice is None else {"seed_slice": list(self.seed_slice)}
         return {"iteration": int(iteration), "seeds": self.total_seeds, "seed": self.seed,
-                **sliced, "config": dataclasses.asdict(self.config)}
+                **slice_record(self.seed_slice), "config": dataclasses.asdict(self.config)}
 
     def write(self, name: str, data, iteration: int) -> None:
         """`data` (buffers, of host arrays) as the file `name` of `iteration`, verified
@@ -96,7 +95,7 @@ class Checkpoints:
                            f"not a valid one ({exc})") from None
         diff = config_diff(written, self.config, ignore=EXTENDABLE)
         mine = {"seeds": self.total_seeds, "seed": self.seed,
-                "seed_slice": None if self.seed_slice is None else list(self.seed_slice)}
+                "seed_slice": slice_record(self.seed_slice).get("seed_slice")}
         diff += [f"{k}: {record.get(k)!r} -> {v!r}" for k, v in mine.items()
                  if record.get(k) != v]
         if diff:

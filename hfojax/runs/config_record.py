@@ -79,6 +79,12 @@ def seed_slice(text_or_pair, seeds: int) -> tuple[int, int] | None:
     return None if (a, b) == (0, seeds) else (a, b)
 
 
+def slice_record(seeds_held: tuple[int, int] | None) -> dict:
+    """What config.json and checksums.json record of a run's seed slice: `seed_slice`
+    [A, B], or nothing for a run of all its seeds."""
+    return {} if seeds_held is None else {"seed_slice": list(seeds_held)}
+
+
 def read_seed_slice(run_dir: str) -> tuple[int, int] | None:
     """The seeds a run directory holds of its `seeds` (config.json's `seed_slice`)."""
     meta = read_meta(run_dir)
@@ -148,9 +154,8 @@ def write_config(run_dir: str, config: Config, seeds: int, seed: int,
     `seeds_held`: the seed slice (A, B) the run trains, where not all `seeds`."""
     path = os.path.join(run_dir, CONFIG)
     os.makedirs(run_dir, exist_ok=True)
-    sliced = {} if seeds_held is None else {"seed_slice": list(seeds_held)}
     meta = {"format_version": FORMAT_VERSION, "hfojax": __version__, "seeds": seeds,
-            **sliced, "seed": seed, "config": dataclasses.asdict(config),
+            **slice_record(seeds_held), "seed": seed, "config": dataclasses.asdict(config),
             "platform": platform()}
     meta.update({k: v for k, v in (kept or {}).items() if k in KEPT_META})
     atomic_write(path, json.dumps(meta, indent=1).encode())

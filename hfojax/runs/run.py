@@ -60,14 +60,13 @@ class Run:
         self.total_seeds = require_int("seeds", seeds, 1, INT32_MAX)
         self.seed = require_int("seed", seed, 0, 2**32 - 1)  # PRNGKey's
         self.seed_slice = config_record.seed_slice(seed_slice, self.total_seeds)
-        self.first_seed, stop = self.seed_slice or (0, self.total_seeds)
-        self.seeds = stop - self.first_seed  # the seeds this run trains
+        self.first_seed = (self.seed_slice or (0,))[0]
         self.checkpoints = Checkpoints(run_dir, config, self.total_seeds, self.seed,
                                        self.seed_slice)
+        self.seeds = self.checkpoints.seeds  # the seeds this run trains
         self.files = self.checkpoints.files
         self._shapes, self._programs = None, {}
         self.placement = sharding.Placement(devices, self.seeds, config.n_envs)
-        self.mesh = self.placement.mesh
         self.learner = Learner(config)
         self._chunk = jax.jit(jax.vmap(self.learner.run, in_axes=(0, None, None)),
                               static_argnums=2, donate_argnums=0)
@@ -87,9 +86,13 @@ class Run:
     def split(self, key):
         """`key` split into this run's seeds' keys: rows A to B - 1 of its split into all
         the run's seeds (`seed_slice`), so that a slice draws as the whole run does."""
-        keys = jax.random.split(key, self.total_seeds)
-        return keys if self.seed_slice is None else keys[self.first_seed:self.first_seed
-                                                         + self.seeds]
+        return jax.random.split(key, self.total_seeds)[self.first_seed:
+                                                       self.first_seed + self.seeds]
+
+    @property
+    def mesh(self):
+        """The devices' mesh (`sharding.Placement`), None on one device."""
+        return self.placement.mesh
 
     def keys(self):
         return self.split(jax.random.PRNGKey(self.seed))

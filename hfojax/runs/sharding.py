@@ -127,10 +127,10 @@ class Placement:
             return jax.device_put(tree, NamedSharding(self.mesh, PartitionSpec()))
         return shard_seeds(self.pad(tree), self.mesh)
 
-    def to_host(self, tree, seeds_axis: bool = True):
-        """`tree` as NumPy, gathered from every process (`processes.to_host`); with
-        `seeds_axis`, the padding's rows dropped."""
+    def to_host(self, tree):
+        """`tree` (a leading seeds axis) as NumPy, gathered from every process
+        (`processes.to_host`), the padding's rows dropped."""
         host = processes.to_host(tree)
-        if not (seeds_axis and self.padded):
+        if not self.padded:
             return host
         return jax.tree.map(lambda x: x[:self.seeds], host)

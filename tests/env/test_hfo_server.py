@@ -15,6 +15,7 @@ from hfojax.env.params import make_params
 from hfojax.env.wrappers import hfo_server
 from hfojax.errors import InputError
 from tests import hfo_standin
+from tests.ports import free_port
 
 NAN, INF = float("nan"), float("inf")
 KINDS = {name: kind for kind, name in hfo_server.HFO_ACTIONS.items()}
@@ -129,16 +130,10 @@ def test_load_api_reads_the_tree(tmp_path):
     assert api.HFOEnvironment is hfo_standin.HFOEnvironment and api.KICK == 3
 
 
-def free_port():
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
-        sock.bind(("localhost", 0))
-        return sock.getsockname()[1]
-
-
 def test_require_server_asks_the_port():
     with hfo_standin.Server() as server:
         hfo_server.require_server("localhost", server.port)
-    port = free_port()
+    port = free_port(socket.SOCK_DGRAM)
     with pytest.raises(InputError, match=f"--port {port}: no soccer server answers"):
         hfo_server.require_server("localhost", port)
     with pytest.raises(InputError, match="--port"):

@@ -25,6 +25,7 @@ from hfojax.learner.train import env_params
 from hfojax.runs import play_hfo
 from hfojax.runs.run import Run
 from tests import hfo_standin
+from tests.ports import free_port
 from tests.tiny_runs import TINY, sets
 
 
@@ -135,16 +136,10 @@ def test_the_server_command_may_come_from_the_environment(trained, tree, server,
     assert read_result(trained)["server"]["command"] == "HFO --fullstate"
 
 
-def free_port():
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
-        sock.bind(("localhost", 0))
-        return sock.getsockname()[1]
-
-
 @pytest.mark.parametrize("change,match", [
     (lambda tmp: {"--hfo": [f"{tmp}/nowhere"]}, "--hfo .*: no such directory"),
     (lambda tmp: {"--hfo": [str(tmp)]}, "--hfo .*: no hfo module there"),
-    (lambda tmp: {"--port": [str(free_port())]}, "--port [0-9]+: no soccer server answers"),
+    (lambda tmp: {"--port": [str(free_port(socket.SOCK_DGRAM))]}, "--port [0-9]+: no soccer server answers"),
     (lambda tmp: {"--seeds": ["2"]}, "--seeds = 2: must be an integer in \\[0, 1\\]"),
     (lambda tmp: {"--seeds": ["0", "0"]}, "--seeds \\[0, 0\\]: a seed is named twice"),
     (lambda tmp: {"--episodes": ["0"]}, "--episodes = 0: must be an integer in"),
@@ -194,7 +189,7 @@ HFO_DIR = os.environ.get("HFOJAX_HFO_DIR")
 @pytest.mark.skipif(not HFO_DIR, reason="HFOJAX_HFO_DIR names no built HFO tree")
 def test_play_hfo_on_the_real_server(trained):
     """HFO started headless with --fullstate under the run's rules; 5 episodes a seed."""
-    port = free_port()
+    port = free_port(socket.SOCK_DGRAM)
     command = [os.path.join(HFO_DIR, "bin", "HFO"), "--offense-agents", "1", "--fullstate",
                "--headless", "--no-logging", "--port", str(port), "--frames-per-trial",
                str(TINY["frames_per_trial"]), "--untouched-time", str(TINY["untouched_time"])]

@@ -8,7 +8,6 @@ from __future__ import annotations
 import json
 import os
 import signal
-import socket
 import subprocess
 import sys
 import time
@@ -23,6 +22,7 @@ from hfojax.runs.checksums import CheckedFiles
 from hfojax.runs.files import BEST, CHECKPOINT, CHECKSUMS
 from hfojax.runs.processes import HEARTBEAT_S
 from hfojax.runs.run import Run
+from tests.ports import free_port
 from tests.runs.helpers import one_line_error, quiet, read_rows, wait_for
 from tests.tiny_runs import sets
 
@@ -38,12 +38,6 @@ PROCESS_ENV = {**os.environ, "JAX_PLATFORMS": "cpu", "XLA_FLAGS": " ".join(
     f if not f.startswith("--xla_force_host_platform_device_count") else
     "--xla_force_host_platform_device_count=2" for f in os.environ["XLA_FLAGS"].split())}
 TIMEOUT_S = 600
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def start_processes(args: list[str], n: int = 2) -> list[subprocess.Popen]:
